@@ -1,0 +1,208 @@
+"""Rig configuration: frozen dataclasses built from a TOML file.
+
+A configuration names the backend it is for, the loop rate, the calibration of
+every channel, the safety limits and the channel map. Backend-specific tables
+(``[sim]``, ``[daq]``, ``[can]``) are kept as plain mappings for the backend to
+read. Limits fail closed: a configuration without them does not load.
+
+Shipped configurations are found by name (``sim``, ``pci-mio-16e-4``,
+``can-sim``); anything else is taken as a path to a TOML file.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Mapping
+
+from rig.errors import ConfigError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+SHIPPED = ("sim", "pci-mio-16e-4", "can-sim")
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    rate_hz: float = 300.0
+    #: this many consecutive missed or late ticks stop the run
+    watchdog_missed_ticks: int = 3
+    #: a tick that starts later than this after its deadline counts as late
+    late_tolerance_s: float = 1.0 / 300.0
+    #: a status message is recorded this often
+    status_interval_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Sensor and amplifier scales (recorded in every file's metadata)."""
+
+    volts_per_degree: float  # potentiometer: 3 V = 35 degrees
+    volts_per_rad_s: float  # tachometer, motor shaft speed
+    volts_per_strain: float  # strain bridge output per unit strain (after amplifier)
+    volts_per_amp: float  # amplifier: command volts per ampere of motor current
+
+    def as_metadata(self) -> dict[str, str]:
+        return {f"calibration.{k}": repr(float(v)) for k, v in self.__dict__.items()}
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Safety limits. All required: a missing one is a configuration error."""
+
+    current_limit_a: float  # amplifier limit, 5 A on the paper's rig
+    hub_angle_limit_deg: float  # soft limit, default +-60 degrees
+    #: optional slew limit on the command in V/s; ``inf`` means none
+    slew_limit_v_per_s: float = math.inf
+    #: a sensor that does not change for this long (seconds) while the command
+    #: is non-zero is "stuck"
+    stuck_after_s: float = 0.5
+    #: any channel at or beyond this magnitude (volts) counts as saturated
+    saturation_v: float = 9.95
+    #: pot-vs-tach plausibility: tolerated disagreement in degrees between the
+    #: potentiometer angle and the integrated tachometer speed over one second
+    plausibility_deg: float = 20.0
+
+    def command_limit_v(self, calibration: Calibration, output_range_v: float = 10.0) -> float:
+        """The largest command magnitude that keeps the current within its limit."""
+        return min(self.current_limit_a * calibration.volts_per_amp, output_range_v)
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One physical channel from the channel map (used by hardware backends)."""
+
+    name: str
+    physical: str = ""
+    terminal: str = "DEFAULT"
+    range_v: tuple[float, float] = (-10.0, 10.0)
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    name: str
+    backend: str
+    loop: LoopConfig
+    calibration: Calibration
+    limits: Limits
+    channels: Mapping[str, Channel]
+    sections: Mapping[str, Mapping[str, Any]]
+    #: the TOML text this configuration came from (attached to recordings)
+    text: str = ""
+    source: str = ""
+
+    def section(self, key: str) -> Mapping[str, Any]:
+        """A backend-specific table (``sim``, ``daq``, ``can``), empty if absent."""
+        return self.sections.get(key, MappingProxyType({}))
+
+    @property
+    def command_limit_v(self) -> float:
+        return self.limits.command_limit_v(self.calibration)
+
+    @property
+    def hub_angle_limit_v(self) -> float:
+        return self.limits.hub_angle_limit_deg * self.calibration.volts_per_degree
+
+
+def _need(table: Mapping[str, Any], key: str, where: str) -> Any:
+    if key not in table:
+        raise ConfigError(f"the rig configuration lacks '{key}' in [{where}]; limits and "
+                          f"calibration must be given explicitly")
+    return table[key]
+
+
+def _positive(value: Any, key: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"'{key}' in the rig configuration must be a number, not {value!r}")
+    if not v > 0 or math.isnan(v):
+        raise ConfigError(f"'{key}' in the rig configuration must be positive, not {value!r}")
+    return v
+
+
+def parse_config(text: str, source: str = "<string>") -> RigConfig:
+    """Build a :class:`RigConfig` from TOML text, checking every required field."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"the rig configuration {source} is not valid TOML ({exc})") from None
+    try:
+        loop_t = data.get("loop", {})
+        loop = LoopConfig(
+            rate_hz=_positive(loop_t.get("rate_hz", 300.0), "loop.rate_hz"),
+            watchdog_missed_ticks=int(loop_t.get("watchdog_missed_ticks", 3)),
+            late_tolerance_s=_positive(loop_t.get("late_tolerance_s", 1.0 / 300.0),
+                                       "loop.late_tolerance_s"),
+            status_interval_s=_positive(loop_t.get("status_interval_s", 1.0),
+                                        "loop.status_interval_s"),
+        )
+        cal_t = _need(data, "calibration", "top level")
+        cal = Calibration(**{k: _positive(_need(cal_t, k, "calibration"), f"calibration.{k}")
+                             for k in ("volts_per_degree", "volts_per_rad_s",
+                                       "volts_per_strain", "volts_per_amp")})
+        lim_t = _need(data, "limits", "top level")
+        lim = Limits(
+            current_limit_a=_positive(_need(lim_t, "current_limit_a", "limits"),
+                                      "limits.current_limit_a"),
+            hub_angle_limit_deg=_positive(_need(lim_t, "hub_angle_limit_deg", "limits"),
+                                          "limits.hub_angle_limit_deg"),
+            slew_limit_v_per_s=_positive(lim_t.get("slew_limit_v_per_s", math.inf),
+                                         "limits.slew_limit_v_per_s"),
+            stuck_after_s=_positive(lim_t.get("stuck_after_s", 0.5), "limits.stuck_after_s"),
+            saturation_v=_positive(lim_t.get("saturation_v", 9.95), "limits.saturation_v"),
+            plausibility_deg=_positive(lim_t.get("plausibility_deg", 20.0),
+                                       "limits.plausibility_deg"),
+        )
+        if loop.watchdog_missed_ticks < 1:
+            raise ConfigError("'loop.watchdog_missed_ticks' must be at least 1")
+        channels = {}
+        for cname, ct in data.get("channels", {}).items():
+            rng = ct.get("range", [-10.0, 10.0])
+            channels[cname] = Channel(
+                name=cname,
+                physical=str(ct.get("physical", "")),
+                terminal=str(ct.get("terminal", "DEFAULT")),
+                range_v=(float(rng[0]), float(rng[1])),
+                extra=MappingProxyType({k: v for k, v in ct.items()
+                                        if k not in ("physical", "terminal", "range")}),
+            )
+        sections = {k: MappingProxyType(dict(v)) for k, v in data.items()
+                    if isinstance(v, dict) and k not in ("loop", "calibration", "limits",
+                                                         "channels")}
+        return RigConfig(
+            name=str(data.get("name", Path(source).stem)),
+            backend=str(data.get("backend", "sim")),
+            loop=loop,
+            calibration=cal,
+            limits=lim,
+            channels=MappingProxyType(channels),
+            sections=MappingProxyType(sections),
+            text=text,
+            source=source,
+        )
+    except ConfigError:
+        raise
+    except (TypeError, ValueError, KeyError, IndexError) as exc:
+        raise ConfigError(f"the rig configuration {source} is malformed ({exc})") from None
+
+
+def load_config(name_or_path: str | Path = "sim") -> RigConfig:
+    """Load a shipped configuration by name, or a TOML file by path."""
+    name = str(name_or_path)
+    if name in SHIPPED:
+        text = resources.files("rig.configs").joinpath(f"{name}.toml").read_text("utf-8")
+        return parse_config(text, source=name)
+    path = Path(name)
+    if not path.is_file():
+        raise ConfigError(f"no rig configuration named '{name}': use one of "
+                          f"{', '.join(SHIPPED)} or the path of a TOML file")
+    return parse_config(path.read_text("utf-8"), source=str(path))

@@ -1,0 +1,53 @@
+"""The rig's error hierarchy.
+
+Every error a user can cause or meet on the bench is a :class:`RigError`; each
+member also subclasses the matching built-in so callers may catch either. The CLI
+turns any of them into one sentence and a non-zero exit.
+"""
+
+from __future__ import annotations
+
+
+class RigError(Exception):
+    """Base of every error the rig side raises on purpose."""
+
+    #: process exit code the CLI uses for this kind of error
+    exit_code = 2
+
+
+class ConfigError(RigError, ValueError):
+    """A rig configuration (TOML) is missing, malformed or unsafe."""
+
+
+class BackendUnavailable(RigError, RuntimeError):
+    """A backend cannot be used here (driver or device missing, unknown name)."""
+
+
+class BackendError(RigError, RuntimeError):
+    """A backend failed while running (device error, bus error)."""
+
+    exit_code = 3
+
+
+class ReadError(BackendError, IOError):
+    """Reading the sensors failed."""
+
+
+class TimeoutFault(BackendError, TimeoutError):
+    """A deadline, heartbeat or PDO timeout was missed."""
+
+
+class SafetyTrip(RigError, RuntimeError):
+    """A safety limit stopped the run (soft limit, watchdog, plausibility)."""
+
+    exit_code = 4
+
+
+class RecordingError(RigError, ValueError):
+    """A recording is missing, not MCAP, of the wrong schema, or unusable."""
+
+
+class Interrupted(RigError):
+    """SIGINT or SIGTERM ended the run; 0 V was written and the file closed."""
+
+    exit_code = 130
