@@ -124,13 +124,19 @@ class Backend(ABC):
         self._started = True
 
     def wait_tick(self) -> TickInfo:
+        if not self._started or self._closed:
+            raise BackendError(f"the {self.name} backend is not running (start it first)")
         return self._wait_tick()
 
     def read(self) -> np.ndarray:
         """One sample of the four channels in volts, in :data:`CHANNELS` order."""
+        if self._closed:
+            raise BackendError(f"the {self.name} backend is closed")
         return self._read()
 
     def write(self, command_v: float) -> None:
+        if self._closed:
+            raise BackendError(f"the {self.name} backend is closed")
         self._write(float(command_v))
         self.last_command_v = float(command_v)
 

@@ -1,0 +1,157 @@
+"""``rig``: run experiments on the rig, replay, inspect and recover recordings.
+
+Every command has ``--help``. Bad input ends with one sentence on standard
+error and a non-zero exit; set FLEXRIG_DEBUG=1 to see tracebacks instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from rig.errors import ConfigError, RigError
+
+EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one sentence, not a usage dump
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"'{text}' must be a positive number")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="rig", description="Drive the flexible-manipulator rig at 300 Hz, record "
+                                        "to MCAP, replay and inspect recordings.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    common = _Parser(add_help=False)
+    common.add_argument("--backend", default=None,
+                        help="sim (default), nidaqmx, can or replay")
+    common.add_argument("--config", default=None,
+                        help="shipped config name (sim, pci-mio-16e-4, can-sim) or a TOML file")
+    common.add_argument("--realtime", action="store_true",
+                        help="pace the loop to the wall clock (SCHED_FIFO, pinning, gc.freeze "
+                             "where permitted)")
+    common.add_argument("--out", type=Path, default=None,
+                        help="recording to write (default: recordings/<time>-<mode>.mcap)")
+    common.add_argument("--inject", action="append", default=[], metavar="KIND@SECONDS",
+                        help="inject a simulator fault: read-error, stuck-angle, sensor-dropout, "
+                             "late-ticks, saturate, can-frame-loss (repeatable)")
+    common.add_argument("--rate", type=_positive, default=None,
+                        help="loop rate in Hz (default: the config's, 300)")
+    common.add_argument("--quiet", action="store_true", help="no progress output")
+
+    run = sub.add_parser("run", help="run an experiment")
+    rsub = run.add_subparsers(dest="mode", required=True, parser_class=_Parser)
+    ol = rsub.add_parser("open-loop", parents=[common], help="open-loop excitation")
+    ol.add_argument("--signal", default="varying-square",
+                    choices=["varying-square", "square", "periodic-random", "random", "prbs",
+                             "chirp"])
+    ol.add_argument("--level", type=_positive, required=True, help="signal level, volts")
+    ol.add_argument("--duration", type=_positive, required=True, help="seconds")
+    ol.add_argument("--seed", type=int, default=0, help="signal seed (default 0)")
+    ol.add_argument("--period", type=_positive, default=None,
+                    help="square: pulse length; periodic-random: period; prbs: bit time (s)")
+    cl = rsub.add_parser("closed-loop", parents=[common],
+                         help="bang-bang reference with proportional feedback")
+    cl.add_argument("--gain", type=_positive, required=True, help="proportional gain Kp")
+    cl.add_argument("--reference", type=_positive, default=3.0,
+                    help="reference magnitude, volts on the potentiometer (default 3)")
+    cl.add_argument("--duration", type=_positive, required=True, help="seconds")
+    cl.add_argument("--seed", type=int, default=None, help="simulator seed")
+
+    rp = sub.add_parser("replay", parents=[common], help="replay a recording through the loop")
+    rp.add_argument("file", type=Path)
+
+    info = sub.add_parser("info", help="summarise a recording")
+    info.add_argument("file", type=Path)
+    info.add_argument("--json", action="store_true")
+
+    rec = sub.add_parser("recover", help="rewrite a cut-short recording as a valid one")
+    rec.add_argument("file", type=Path)
+    rec.add_argument("--out", type=Path, required=True)
+
+    sim = sub.add_parser("sim", help="the simulated rig")
+    ssub = sim.add_subparsers(dest="sim_command", required=True, parser_class=_Parser)
+    modes = ssub.add_parser("modes", help="the simulator's linearised modal table")
+    modes.add_argument("--json", action="store_true")
+    modes.add_argument("--config", default="sim")
+    modes.add_argument("--linear", action="store_true",
+                       help="describe the linear setting (the table is the same linearisation)")
+
+    rep = sub.add_parser("reproduce", help="the paper's whole campaign: record data sets 1-4, "
+                                           "identify, rank, reduce, update, validate, report")
+    rep.add_argument("--backend", default="sim")
+    rep.add_argument("--config", default=None)
+    rep.add_argument("--from", dest="from_dir", type=Path, default=None,
+                     help="take the data sets from this directory instead of recording them")
+    rep.add_argument("--out", type=Path, required=True)
+    rep.add_argument("--quick", action="store_true",
+                     help="a shortened campaign (fewer orders), for tests")
+    rep.add_argument("--quiet", action="store_true")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return _dispatch(args)
+    except RigError as exc:
+        if os.environ.get("FLEXRIG_DEBUG"):
+            raise
+        print(f"rig: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("rig: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - the CLI must never print a traceback
+        if os.environ.get("FLEXRIG_DEBUG"):
+            raise
+        from ident.errors import IdentError
+
+        if isinstance(exc, IdentError):
+            print(f"rig: error: {exc}", file=sys.stderr)
+            return 2
+        print(f"rig: internal error: {type(exc).__name__}: {exc} (set FLEXRIG_DEBUG=1 for "
+              f"details)", file=sys.stderr)
+        return 1
+
+
+def _dispatch(args: argparse.Namespace) -> int:
+    from rig import commands
+
+    if args.command == "run":
+        return commands.cmd_run(args)
+    if args.command == "replay":
+        return commands.cmd_replay(args)
+    if args.command == "info":
+        return commands.cmd_info(args)
+    if args.command == "recover":
+        return commands.cmd_recover(args)
+    if args.command == "sim":
+        return commands.cmd_sim_modes(args)
+    if args.command == "reproduce":
+        return commands.cmd_reproduce(args)
+    raise ConfigError(f"unknown command {args.command}")  # pragma: no cover
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
+
+
+__all__ = ["main", "build_parser", "json"]

@@ -1,0 +1,188 @@
+"""The implementations behind ``rig``'s sub-commands (argument parsing is in cli)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from rig import registry
+from rig.closed_loop import ClosedLoop, CommandSequence, OpenLoop
+from rig.config import RigConfig, load_config, parse_config
+from rig.errors import ConfigError
+from rig.faults import parse_inject
+from rig.runner import Experiment, RunOutcome, default_out, execute
+from rig.signals import Excitation, SignalSpec
+
+#: the configuration each backend uses when --config is not given
+DEFAULT_CONFIG = {"sim": "sim", "can": "can-sim", "nidaqmx": "pci-mio-16e-4", "replay": "sim"}
+FAULT_BACKENDS = ("sim", "can")
+
+
+def resolve(backend: str | None, config_name: str | None) -> tuple[str, RigConfig]:
+    if config_name is None:
+        name = backend or "sim"
+        if name not in DEFAULT_CONFIG:
+            registry.backend_class(name)  # raises the one-sentence "unknown backend"
+        config = load_config(DEFAULT_CONFIG.get(name, "sim"))
+    else:
+        config = load_config(config_name)
+    return backend or config.backend, config
+
+
+def _options(args: argparse.Namespace, backend: str, seed: int | None = None) -> dict:
+    faults = [parse_inject(s) for s in args.inject]
+    if faults and backend not in FAULT_BACKENDS:
+        raise ConfigError(f"--inject needs a simulated backend (sim or can), not {backend}")
+    opts: dict = {}
+    if backend in FAULT_BACKENDS:
+        opts["faults"] = tuple(faults)
+        if seed is not None:
+            opts["seed"] = seed
+    return opts
+
+
+def _progress(args: argparse.Namespace):
+    if getattr(args, "quiet", False) or not sys.stderr.isatty():
+        return None
+
+    def show(done: int, total: int) -> None:
+        end = "\n" if done >= total else ""
+        print(f"\rrig: {done}/{total} ticks ({100 * done / total:.0f}%)", end=end,
+              file=sys.stderr, flush=True)
+    return show
+
+
+def _report(outcome: RunOutcome) -> int:
+    res = outcome.loop
+    if sys.stderr.isatty():
+        print("", file=sys.stderr)
+    line = (f"recorded {res.samples} samples ({res.samples / 300:.2f} s at 300 Hz) to "
+            f"{outcome.path}; {res.overruns} overruns, {outcome.limited} limited commands")
+    if res.timing.p99_s == res.timing.p99_s:  # not NaN: a timed run
+        line += (f"; tick jitter p50 {res.timing.p50_s * 1e3:.3f} ms, p99 "
+                 f"{res.timing.p99_s * 1e3:.3f} ms, max {res.timing.max_s * 1e3:.3f} ms")
+    if outcome.realtime_note:
+        line += f"; {outcome.realtime_note}"
+    print(line)
+    if res.trip is not None:
+        print(f"rig: error: run stopped by the safety layer: {res.trip.message}; 0 V written and "
+              f"the {res.samples} samples before it kept in {outcome.path}", file=sys.stderr)
+        return 4
+    if res.interrupted is not None:
+        print(f"rig: run stopped by {res.interrupted}; 0 V written and {res.samples} samples kept "
+              f"in {outcome.path}", file=sys.stderr)
+        return 130
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    backend, config = resolve(args.backend, args.config)
+    out_range = 10.0
+    if args.mode == "open-loop":
+        if args.level > out_range:
+            raise ConfigError(f"level {args.level:g} V is beyond the +-{out_range:g} V output range")
+        spec = SignalSpec(args.signal, args.level, seed=args.seed,
+                          rate_hz=args.rate or config.loop.rate_hz, period_s=args.period,
+                          duration_s=args.duration)
+        controller = OpenLoop(Excitation(spec))
+        describe = {"signal": args.signal, "level_v": f"{args.level:g}", "seed": str(args.seed)}
+        if args.period:
+            describe["period_s"] = f"{args.period:g}"
+        sim_seed = None
+    else:
+        if args.reference > out_range:
+            raise ConfigError(f"reference {args.reference:g} V is beyond the +-{out_range:g} V "
+                              f"range of the potentiometer input")
+        controller = ClosedLoop(args.gain, args.reference)
+        describe = {"gain": f"{args.gain:g}", "reference_v": f"{args.reference:g}"}
+        sim_seed = args.seed
+        if args.seed is not None:
+            describe["seed"] = str(args.seed)
+    opts = _options(args, backend, sim_seed)
+    if opts.get("faults"):
+        describe["faults"] = ",".join(f"{f.kind}@{f.at_s:g}" for f in opts["faults"])
+    if "seed" in opts:
+        describe["sim_seed"] = str(opts["seed"])
+    exp = Experiment(backend=backend, config=config, controller=controller,
+                     duration_s=args.duration, out=args.out or default_out(args.mode),
+                     realtime=args.realtime, describe=describe, backend_options=opts,
+                     rate_hz=args.rate)
+    return _report(execute(exp, progress=_progress(args)))
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from rig.recording import read_recording
+
+    rec = read_recording(args.file)
+    meta = rec.metadata
+    backend = args.backend or "replay"
+    if args.config is not None:
+        config = load_config(args.config)
+    elif backend == "replay" and rec.attachments:
+        name, text = next(iter(rec.attachments.items()))
+        config = parse_config(text.decode("utf-8"), source=f"{args.file}:{name}")
+    else:
+        _, config = resolve(backend, None)
+    source_mode = meta.get("mode", "open-loop")
+    describe = {"replay_of": str(args.file), "source_mode": source_mode}
+    for key in ("signal", "level_v", "gain", "reference_v", "seed"):
+        if key in meta:
+            describe[key] = meta[key]
+    if backend == "replay" and source_mode == "closed-loop":
+        controller = ClosedLoop(float(meta.get("gain", "nan")), float(meta.get("reference_v", 3)))
+    else:
+        controller = CommandSequence(rec.command_v)
+    if backend == "replay":
+        describe["mode"] = "replay"
+        opts = {"recording": rec, "source": str(args.file)}
+        if args.inject:
+            raise ConfigError("--inject needs a simulated backend (sim or can), not replay")
+    else:
+        seed = int(meta["sim_seed"]) if meta.get("sim_seed", "").lstrip("-").isdigit() else None
+        opts = _options(args, backend, seed)
+    rate = float(meta.get("sample_rate_hz", config.loop.rate_hz))
+    n_ticks = int(rec.tick[-1]) + 1
+    exp = Experiment(backend=backend, config=config, controller=controller,
+                     duration_s=n_ticks / rate, out=args.out or default_out("replay"),
+                     realtime=args.realtime, describe=describe, backend_options=opts,
+                     rate_hz=rate)
+    return _report(execute(exp, progress=_progress(args)))
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from rig.recording import format_summary, summarize
+
+    summary = summarize(args.file)
+    if args.json:
+        print(json.dumps(summary, indent=2, default=str))
+    else:
+        print(format_summary(summary))
+    return 0
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    from rig.recording import recover
+
+    if Path(args.out).resolve() == Path(args.file).resolve():
+        raise ConfigError("rig recover writes a new file: --out must differ from the input")
+    summary = recover(args.file, args.out)
+    print(json.dumps(summary, indent=2, default=str))
+    return 0
+
+
+def cmd_sim_modes(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    cls = registry.backend_class("sim")
+    if args.json:
+        print(json.dumps(cls.modes_json(config), indent=2))
+    else:
+        print(cls.modes_text(config))
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from rig.reproduce import reproduce
+
+    return reproduce(args)

@@ -1,0 +1,220 @@
+"""The 300 Hz loop: read, compute the command, apply safety, write, record.
+
+One tick is ``wait_tick -> read -> controller -> safety -> write -> record``.
+The loop is the only place that sequences those steps, and it keeps its hot
+path lean: no allocation beyond the sample tuple, IO handed to the writer
+thread. Overruns (a tick that began late or whose work outlasted the period)
+are counted and recorded in the 1 Hz status; none are hidden. Every way out of
+the loop writes 0 V before the recording is closed.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Callable, Iterator
+
+import numpy as np
+
+from rig.backend import Backend
+from rig.closed_loop import Controller
+from rig.errors import BackendError
+from rig.safety import SafetySupervisor, Trip
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM (or a caller) to end the run at the next tick."""
+
+    def __init__(self) -> None:
+        self.reason: str | None = None
+
+    def request(self, reason: str) -> None:
+        if self.reason is None:
+            self.reason = reason
+
+    @property
+    def requested(self) -> bool:
+        return self.reason is not None
+
+
+@contextmanager
+def stop_on_signals(flag: StopFlag) -> Iterator[StopFlag]:
+    """Route SIGINT and SIGTERM to ``flag`` for the duration of a run.
+
+    A second signal is absorbed: the run is already stopping and must be allowed
+    to write 0 V and close its file.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def handler(signum: int, _frame: object) -> None:
+        flag.request(signal.Signals(signum).name)
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield flag
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+@dataclass
+class TimingStats:
+    """Tick-period error statistics (seconds), from wall-clock tick start times."""
+
+    p50_s: float = math.nan
+    p99_s: float = math.nan
+    max_s: float = math.nan
+
+    @staticmethod
+    def of(starts_ns: np.ndarray, period_s: float) -> TimingStats:
+        if starts_ns.size < 3:
+            return TimingStats()
+        err = np.abs(np.diff(starts_ns) / 1e9 - period_s)
+        return TimingStats(float(np.percentile(err, 50)), float(np.percentile(err, 99)),
+                           float(err.max()))
+
+    def as_dict(self) -> dict[str, float | None]:
+        return {k: (None if math.isnan(v) else v) for k, v in self.__dict__.items()}
+
+
+@dataclass
+class LoopResult:
+    samples: int = 0
+    last_tick: int = -1
+    overruns: int = 0
+    trip: Trip | None = None
+    interrupted: str | None = None
+    timing: TimingStats = field(default_factory=TimingStats)
+    wall_s: float = 0.0
+
+
+class Recorder:
+    """What the loop needs of a recording writer (see ``rig.recording``)."""
+
+    def write_sample(self, *fields: float) -> None: ...  # pragma: no cover
+    def write_status(self, status: dict, log_time_ns: int) -> None: ...  # pragma: no cover
+    def write_log(self, level: str, message: str, **kw: object) -> None: ...  # pragma: no cover
+
+
+def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
+             recorder: Recorder, *, n_ticks: int, rate_hz: float, stop: StopFlag,
+             progress: Callable[[int, int], None] | None = None,
+             status_extra: dict | None = None) -> LoopResult:
+    """Run ``n_ticks`` ticks (or until a trip or a stop request) and return the outcome.
+
+    The backend must be open. On return the command has been set to 0 V.
+    """
+    res = LoopResult()
+    period_s = 1.0 / rate_hz
+    period_ns = round(period_s * 1e9)
+    timed = backend.capabilities.clock != "virtual"
+    starts = np.zeros(max(n_ticks, 1), dtype=np.int64)
+    status_every = max(1, int(round(rate_hz)))
+    wall0 = time.perf_counter()
+    wait, read, write = backend.wait_tick, backend.read, backend.write
+    sample = recorder.write_sample
+    log = recorder.write_log
+    i = 0
+    next_status = status_every
+    next_progress = max(1, n_ticks // 20)
+    try:
+        backend.start(rate_hz)
+        while True:
+            info = wait()
+            t0 = time.perf_counter_ns()
+            tick = info.tick
+            if tick >= n_ticks:
+                break
+            if stop.requested:
+                res.interrupted = stop.reason
+                log("warning", f"run stopped by {stop.reason} at tick {tick}; 0 V written")
+                break
+            trip = safety.check_tick(info)
+            try:
+                y = read()
+            except BackendError as exc:
+                res.trip = Trip("read-error", f"sensor read failed at t = {tick / rate_hz:.3f} s "
+                                              f"({exc})")
+                write(0.0)
+                break
+            a0, a1, a2, a3 = y.tolist()
+            if trip is None:
+                trip = safety.check_sample(y)
+            cmd_raw, ref = controller.command(tick, a0)
+            cmd, event = safety.limit(cmd_raw)
+            if event is not None:
+                log("warning", event, log_time_ns=info.wall_time_ns)
+                if not math.isfinite(cmd_raw):
+                    trip = trip or Trip("bad-command", event)
+            if trip is not None:
+                cmd = 0.0
+            write(cmd)
+            sample(tick, tick / rate_hz, cmd, ref, a0, a1, a2, a3, info.wall_time_ns)
+            starts[i] = t0
+            i += 1
+            res.last_tick = tick
+            if timed and (info.late_s > safety.late_tolerance_s or info.missed
+                          or time.perf_counter_ns() - t0 > period_ns):
+                res.overruns += 1
+            if trip is not None:
+                res.trip = trip
+                break
+            if i >= next_status:
+                next_status += status_every
+                recorder.write_status(_status(res, i, safety, starts[max(0, i - status_every):i],
+                                              period_s, tick, rate_hz, timed, status_extra),
+                                      info.wall_time_ns)
+            if progress is not None and i >= next_progress:
+                next_progress += max(1, n_ticks // 20)
+                progress(i, n_ticks)
+    except BaseException:
+        _zero(backend)
+        raise
+    finally:
+        res.samples = i
+        res.wall_s = time.perf_counter() - wall0
+    _zero(backend)
+    if timed:
+        res.timing = TimingStats.of(starts[:i], period_s)
+    if res.trip is not None:
+        log("error", f"safety trip ({res.trip.kind}): {res.trip.message}; 0 V written")
+    final = _status(res, i, safety, starts[:i] if timed else starts[:0], period_s, res.last_tick,
+                    rate_hz, timed, status_extra)
+    final["final"] = True
+    recorder.write_status(final, time.time_ns())
+    return res
+
+
+def _zero(backend: Backend) -> None:
+    try:
+        backend.safe_stop()
+    except Exception as exc:  # noqa: BLE001 - report, but never mask the original outcome
+        print(f"rig: warning: writing 0 V at the end of the run failed ({exc})", file=sys.stderr)
+
+
+def _status(res: LoopResult, samples: int, safety: SafetySupervisor, starts: np.ndarray, period_s: float,
+            tick: int, rate_hz: float, timed: bool, extra: dict | None) -> dict:
+    c = safety.counters
+    st = {
+        "tick": int(max(tick, 0)),
+        "t": max(tick, 0) / rate_hz,
+        "samples": samples,
+        "overruns": res.overruns,
+        "late_ticks": c.late_ticks,
+        "missed_ticks": c.missed_ticks,
+        "limited_commands": c.limited,
+        "slew_limited_commands": c.slew_limited,
+        "safety_state": ("tripped: " + res.trip.kind) if res.trip else "ok",
+        "clock": "timed" if timed else "virtual",
+        "jitter": TimingStats.of(starts, period_s).as_dict() if timed else None,
+    }
+    if extra:
+        st.update(extra)
+    return st

@@ -1,0 +1,53 @@
+"""Backends by name: the ``rig.backends`` entry-point group, imported lazily.
+
+``rig`` never imports a backend module directly; it asks the registry for a
+class by name when the user chooses it, so a missing vendor library (nidaqmx,
+python-can) fails only when that backend is chosen.
+"""
+
+from __future__ import annotations
+
+import importlib
+from importlib import metadata
+
+from rig.backend import Backend
+from rig.errors import BackendUnavailable
+
+GROUP = "rig.backends"
+
+# Used only when the distribution's entry points are not installed (running from a
+# source tree): the same names and targets as pyproject.toml.
+_FALLBACK = {
+    "sim": "sim_backend.backend:SimBackend",
+    "replay": "rig.replay_backend:ReplayBackend",
+    "nidaqmx": "drivers.nidaqmx_backend:NidaqmxBackend",
+    "can": "drivers.can_backend:CanBackend",
+}
+
+
+def _targets() -> dict[str, str]:
+    found = {ep.name: ep.value for ep in metadata.entry_points(group=GROUP)}
+    return found or dict(_FALLBACK)
+
+
+def available() -> list[str]:
+    """Names of every registered backend (whether or not its driver is installed)."""
+    return sorted(_targets())
+
+
+def backend_class(name: str) -> type[Backend]:
+    """The backend class registered under ``name``."""
+    targets = _targets()
+    if name not in targets:
+        raise BackendUnavailable(f"unknown backend '{name}': choose one of {', '.join(sorted(targets))}")
+    module_name, _, attr = targets[name].partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise BackendUnavailable(
+            f"the {name} backend cannot be loaded because {exc.name or 'a module'} is not "
+            f"installed (pip install flexrig installs its Python dependencies)") from None
+    cls = getattr(module, attr)
+    if not (isinstance(cls, type) and issubclass(cls, Backend)):
+        raise BackendUnavailable(f"the entry point for backend '{name}' is not a Backend class")
+    return cls

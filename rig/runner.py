@@ -1,0 +1,141 @@
+"""One experiment, end to end: backend, safety, recording and the loop.
+
+``execute`` is what ``rig run``, ``rig replay`` and ``rig reproduce`` call. It
+opens the backend before creating the recording (so a missing driver leaves no
+empty file), records the experiment's metadata and the configuration, and
+guarantees on every path out that the command is 0 V and the file is closed.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import rig
+from rig import registry
+from rig.clock import enter_realtime, leave_realtime
+from rig.closed_loop import Controller
+from rig.config import RigConfig
+from rig.loop import LoopResult, StopFlag, run_loop, stop_on_signals
+from rig.safety import SafetySupervisor
+
+
+@dataclass
+class Experiment:
+    """What to run. ``describe`` holds the metadata specific to the mode and signal."""
+
+    backend: str
+    config: RigConfig
+    controller: Controller
+    duration_s: float
+    out: Path
+    realtime: bool = False
+    describe: dict[str, Any] = field(default_factory=dict)
+    backend_options: dict[str, Any] = field(default_factory=dict)
+    rate_hz: float | None = None
+
+
+@dataclass
+class RunOutcome:
+    path: Path
+    loop: LoopResult
+    limited: int
+    realtime_note: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.loop.trip is None and self.loop.interrupted is None
+
+
+def default_out(mode: str, directory: str | Path = "recordings") -> Path:
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path(directory) / f"{stamp}-{mode}.mcap"
+
+
+def execute(exp: Experiment, *, progress: Callable[[int, int], None] | None = None,
+            stop: StopFlag | None = None) -> RunOutcome:
+    """Run one experiment and return its outcome; the recording is always closed."""
+    from rig.recording import RecordingWriter  # the recording module owns mcap
+
+    cls = registry.backend_class(exp.backend)
+    rate = float(exp.rate_hz or exp.config.loop.rate_hz)
+    n_ticks = int(round(exp.duration_s * rate))
+    stop = stop or StopFlag()
+    rt_status = None
+    affinity = _affinity()
+    backend = cls(exp.config, realtime=exp.realtime, **exp.backend_options)
+    with backend:
+        caps = backend.capabilities
+        safety = SafetySupervisor(exp.config, rate, output_range_v=max(map(abs, caps.output_range_v)))
+        start_ns = time.time_ns()
+        meta = _metadata(exp, caps, rate, start_ns)
+        exp.out.parent.mkdir(parents=True, exist_ok=True)
+        with RecordingWriter(exp.out, metadata=meta, config_text=exp.config.text,
+                             config_name=f"{exp.config.name}.toml", start_time_ns=start_ns) as writer:
+            writer.write_log("info", f"run started: {exp.controller.mode} on the {exp.backend} "
+                                     f"backend for {exp.duration_s:g} s at {rate:g} Hz")
+            if exp.realtime:
+                rt_status = enter_realtime()
+                writer.write_log("info" if rt_status.sched_fifo else "warning",
+                                 "realtime: " + rt_status.summary())
+            try:
+                with stop_on_signals(stop):
+                    result = run_loop(backend, exp.controller, safety, writer, n_ticks=n_ticks,
+                                      rate_hz=rate, stop=stop, progress=progress,
+                                      status_extra={"realtime": rt_status.summary()
+                                                    if rt_status else "virtual clock"})
+            except BaseException as exc:
+                writer.write_log("fatal", f"run aborted by {type(exc).__name__}: {exc}; 0 V written")
+                raise
+            finally:
+                if rt_status is not None:
+                    leave_realtime(rt_status, affinity)
+            writer.write_log("info", f"run ended: {result.samples} samples, "
+                                     f"{result.overruns} overruns, "
+                                     f"{safety.counters.limited} limited commands")
+    return RunOutcome(exp.out, result, safety.counters.limited,
+                      rt_status.summary() if rt_status else "")
+
+
+def _affinity() -> set[int] | None:
+    try:
+        return set(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return None
+
+
+def _metadata(exp: Experiment, caps: Any, rate: float, start_ns: int) -> dict[str, str]:
+    cal = exp.config.calibration
+    meta = {
+        "format": "flexrig.recording/1",
+        "backend": exp.backend,
+        "mode": exp.controller.mode,
+        "sample_rate_hz": f"{rate:g}",
+        "start_time": _dt.datetime.fromtimestamp(start_ns / 1e9, _dt.timezone.utc)
+        .isoformat(timespec="milliseconds").replace("+00:00", "Z"),
+        "software_version": f"flexrig {rig.__version__}",
+        "config": exp.config.name,
+        "duration_s": f"{exp.duration_s:g}",
+        "clock": caps.clock,
+        "hardware_clock": str(caps.hardware_clock).lower(),
+        "realtime": str(exp.realtime).lower(),
+        "current_limit_a": f"{exp.config.limits.current_limit_a:g}",
+        "command_limit_v": f"{exp.config.command_limit_v:g}",
+        "hub_angle_limit_deg": f"{exp.config.limits.hub_angle_limit_deg:g}",
+        "python": sys.version.split()[0],
+    }
+    meta.update(cal.as_metadata())
+    for k, v in caps.extra.items():
+        meta[f"backend.{k}"] = str(v)
+    for k, v in exp.describe.items():
+        if isinstance(v, float) and math.isnan(v):
+            v = "nan"
+        meta[k] = v if isinstance(v, str) else json.dumps(v)
+    return meta

@@ -1,0 +1,136 @@
+"""Safety supervision, always on, for every backend (SPEC 6).
+
+Two duties each tick: limit the command so the amplifier's current limit is
+never exceeded (limited, counted and logged, never silently clipped), and
+check the sample and the timing (non-finite or saturated channels, hub-angle
+soft limit, a potentiometer that does not move while the tachometer says the
+motor turns, a run of missed or late ticks). A failed check is a trip: the
+loop writes 0 V at once and ends the run with the reason recorded.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rig.backend import CHANNELS, TickInfo
+from rig.config import RigConfig
+
+#: one least-significant bit of a 12-bit +-10 V converter
+LSB_V = 20.0 / 4096
+
+
+@dataclass
+class SafetyCounters:
+    limited: int = 0  # ticks whose command was limited
+    slew_limited: int = 0
+    late_ticks: int = 0
+    missed_ticks: int = 0
+    events: list[str] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Trip:
+    """Why the run was stopped: ``kind`` is a short tag, ``message`` one sentence."""
+
+    kind: str
+    message: str
+
+
+class SafetySupervisor:
+    """Limits the command and supervises samples and ticks for one run."""
+
+    def __init__(self, config: RigConfig, rate_hz: float, output_range_v: float = 10.0) -> None:
+        lim = config.limits
+        self.command_limit_v = lim.command_limit_v(config.calibration, output_range_v)
+        self.current_limit_a = lim.current_limit_a
+        self.angle_limit_v = config.hub_angle_limit_v
+        self.angle_limit_deg = lim.hub_angle_limit_deg
+        self.saturation_v = lim.saturation_v
+        self.slew_step_v = lim.slew_limit_v_per_s / rate_hz
+        self.watchdog_ticks = config.loop.watchdog_missed_ticks
+        self.late_tolerance_s = config.loop.late_tolerance_s
+        self.stuck_ticks = max(2, int(round(lim.stuck_after_s * rate_hz)))
+        # the tachometer level (volts) above which the motor is certainly turning
+        self.moving_tach_v = max(10 * LSB_V, 0.1)
+        self.counters = SafetyCounters()
+        self._in_limit = False
+        self._late_run = 0
+        self._last_cmd = 0.0
+        self._angle_ref = math.nan
+        self._still_ticks = 0
+
+    # -- command ----------------------------------------------------------------------------
+    def limit(self, command_v: float) -> tuple[float, str | None]:
+        """The command to write and, when it had to be limited, an event to log.
+
+        A non-finite command is replaced by 0 V (and reported); the caller trips.
+        """
+        event = None
+        lim = self.command_limit_v
+        if not math.isfinite(command_v):
+            self._last_cmd = 0.0
+            return 0.0, f"non-finite command {command_v!r} replaced by 0 V"
+        out = command_v
+        if out > lim or out < -lim:
+            out = lim if out > 0 else -lim
+            self.counters.limited += 1
+            if not self._in_limit:
+                event = (f"command {command_v:+.3f} V limited to {out:+.3f} V "
+                         f"(current limit {self.current_limit_a:g} A)")
+                self._in_limit = True
+        else:
+            self._in_limit = False
+        step = self.slew_step_v
+        if out - self._last_cmd > step or self._last_cmd - out > step:
+            out = self._last_cmd + (step if out > self._last_cmd else -step)
+            self.counters.slew_limited += 1
+            if event is None and self.counters.slew_limited == 1:
+                event = f"command slew limited to {step:.4g} V per tick"
+        self._last_cmd = out
+        return out, event
+
+    # -- samples and ticks ------------------------------------------------------------------
+    def check_tick(self, info: TickInfo) -> Trip | None:
+        late = info.missed > 0 or info.late_s > self.late_tolerance_s
+        if info.missed:
+            self.counters.missed_ticks += info.missed
+        if late:
+            self.counters.late_ticks += 1
+            self._late_run += 1
+            if self._late_run >= self.watchdog_ticks:
+                return Trip("watchdog", f"watchdog: {self._late_run} consecutive late or missed "
+                                        f"ticks (limit {self.watchdog_ticks})")
+        else:
+            self._late_run = 0
+        return None
+
+    def check_sample(self, y: np.ndarray) -> Trip | None:
+        angle, speed = float(y[0]), float(y[1])
+        for name, v in zip(CHANNELS, y):
+            if not math.isfinite(v):
+                return Trip("dropout", f"sensor dropout: {name} read {v} (no valid sample)")
+            if abs(v) >= self.saturation_v:
+                return Trip("saturation", f"sensor saturation: {name} read {v:+.3f} V, at the "
+                                          f"input range limit")
+        if abs(angle) > self.angle_limit_v:
+            return Trip("soft-limit", f"hub angle {angle:+.3f} V is beyond the soft limit of "
+                                      f"+-{self.angle_limit_deg:g} degrees "
+                                      f"(+-{self.angle_limit_v:.3f} V)")
+        # pot against tach: the motor turning for stuck_after_s while the pot stays put
+        if abs(speed) > self.moving_tach_v:
+            if math.isnan(self._angle_ref) or abs(angle - self._angle_ref) > 2 * LSB_V:
+                self._angle_ref = angle
+                self._still_ticks = 0
+            else:
+                self._still_ticks += 1
+                if self._still_ticks >= self.stuck_ticks:
+                    return Trip("stuck", f"implausible sensors: the potentiometer stayed at "
+                                         f"{angle:+.3f} V for {self._still_ticks} ticks while the "
+                                         f"tachometer read {speed:+.3f} V (stuck hub-angle sensor)")
+        else:
+            self._angle_ref = angle
+            self._still_ticks = 0
+        return None
