@@ -1,0 +1,54 @@
+"""flexrig's offline identifier: the paper's method on numpy/scipy arrays.
+
+ORSE subspace identification (section 3), the modal form and its labels (eqs
+19-21), mode ranking by MRM (26) and MSV (22), stabilising, reduction (27-29),
+least-squares updating of the reduced input or output matrix (30-39) and
+validation (40), plus the SPEC 11 model file. ``ident.cli`` is the command line;
+``ident.data`` loads recordings; ``ident.plots`` draws the paper's figures.
+
+Examples
+--------
+>>> import numpy as np, ident
+>>> rng = np.random.default_rng(0)
+>>> u = np.sign(np.sin(np.arange(600) / 40.0))[:, None]
+>>> a, b, c = np.array([[0.9]]), np.array([[1.0]]), np.array([[0.5], [-0.2]])
+>>> y = ident.simulate((a, b, c, np.zeros((2, 1))), u)
+>>> res = ident.fit(u, y, dt=0.01, order=1, preprocess_options=ident.PreprocessOptions.off())
+>>> round(float(res.modal.lam[0].real), 6), round(res.delta_mean, 9)
+(0.9, 0.0)
+"""
+
+from .data import Dataset, load_data
+from .errors import DataError, IdentError, LabelError, ModelFileError, OrderError
+from .fit import FitResult, fit, sweep
+from .hankel import hankel_products, hankel_products_direct
+from .modal import ModalForm, Mode, freq_damping, modal_form
+from .model import Model, load_model, model_from_modal, save_model
+from .orse import OrseResult, orse, orse_sweep, singular_values
+from .preprocess import PreprocessOptions, PreprocessResult, preprocess
+from .ranking import hankel_singular_values, mrm, msv, ranks
+from .reduce import reduce_modes, select_by_rank
+from .simulate import simulate
+from .stabilize import stabilize
+from .update import update_b, update_c
+from .validate import (
+    Validation,
+    data_projection,
+    fit_percent,
+    frequency_response,
+    prediction_error,
+    validate,
+)
+from .workflow import ModeTable, Reduction, mode_table, reduce_model, validate_model
+
+__all__ = [
+    "DataError", "Dataset", "FitResult", "IdentError", "LabelError", "ModalForm", "Mode",
+    "ModeTable", "Model", "ModelFileError", "OrderError", "OrseResult", "PreprocessOptions",
+    "PreprocessResult", "Reduction", "Validation", "data_projection", "fit", "fit_percent",
+    "freq_damping", "frequency_response", "hankel_products", "hankel_products_direct",
+    "hankel_singular_values", "load_data", "load_model", "modal_form", "mode_table",
+    "model_from_modal", "mrm", "msv", "orse", "orse_sweep", "prediction_error", "preprocess",
+    "ranks", "reduce_model", "reduce_modes", "save_model", "select_by_rank", "simulate",
+    "singular_values", "stabilize", "sweep", "update_b", "update_c", "validate",
+    "validate_model",
+]

@@ -1,0 +1,26 @@
+"""The flexrig recording format v1 (MCAP, SPEC 7): writer, fast reader, recovery, info.
+
+This package is the only part of ``rig`` that touches the ``mcap`` and ``zstandard``
+libraries.
+"""
+
+from .info import format_summary, summarize
+from .reader import LogEntry, Recording, read_recording
+from .recover import recover
+from .schemas import FORMAT, IO_TOPIC, LOG_TOPIC, SAMPLE_FIELDS, STATUS_TOPIC
+from .writer import RecordingWriter
+
+__all__ = [
+    "FORMAT",
+    "IO_TOPIC",
+    "LOG_TOPIC",
+    "SAMPLE_FIELDS",
+    "STATUS_TOPIC",
+    "LogEntry",
+    "Recording",
+    "RecordingWriter",
+    "format_summary",
+    "read_recording",
+    "recover",
+    "summarize",
+]

@@ -70,7 +70,8 @@ def header(profile: str, library: str) -> bytes:
 
 def schema(schema_id: int, name: str, encoding: str, data: bytes) -> bytes:
     return record(
-        Op.SCHEMA, _U16.pack(schema_id) + string(name) + string(encoding) + _U32.pack(len(data)) + data
+        Op.SCHEMA,
+        _U16.pack(schema_id) + string(name) + string(encoding) + _U32.pack(len(data)) + data,
     )
 
 

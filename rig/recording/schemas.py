@@ -63,27 +63,32 @@ _STATUS_SCHEMA = {
     "properties": {
         "tick": {"type": "integer", "minimum": 0, "description": "index of the last tick"},
         "t": {"type": "number", "description": "sample time of the last tick, s"},
+        "samples": {"type": "integer", "minimum": 0, "description": "ticks recorded so far"},
         "overruns": {
             "type": "integer",
             "minimum": 0,
             "description": "ticks that started late or took longer than their period",
         },
+        "late_ticks": {"type": "integer", "minimum": 0, "description": "ticks that started late"},
         "missed_ticks": {"type": "integer", "minimum": 0, "description": "ticks skipped"},
-        "late_max_ms": {"type": ["number", "null"], "description": "largest lateness, ms"},
-        "period_p99_ms": {
-            "type": ["number", "null"],
-            "description": "99th percentile of the tick period over the last second, ms",
-        },
-        "limited": {
+        "limited_commands": {
             "type": "integer",
             "minimum": 0,
             "description": "commands limited to the amplifier's current limit",
         },
-        "safety": {"type": "string", "description": "safety state, e.g. ok, limited, tripped"},
+        "slew_limited_commands": {"type": "integer", "minimum": 0},
+        "safety_state": {"type": "string", "description": "ok, or tripped: KIND"},
+        "clock": {"type": "string", "description": "timed or virtual"},
+        "jitter": {
+            "type": ["object", "null"],
+            "description": "tick-period statistics over the last second, s (timed clocks)",
+            "additionalProperties": {"type": ["number", "null"]},
+        },
         "realtime": {
             "type": ["object", "string", "null"],
             "description": "real-time measures in force (SCHED_FIFO, CPU pinning, gc.freeze)",
         },
+        "final": {"type": "boolean", "description": "the status written at the end of the run"},
     },
     "additionalProperties": True,
 }

@@ -1,0 +1,454 @@
+"""The ``can`` backend: a CiA 402 drive and a CiA 401 analog-input module over python-can.
+
+The loop thread produces the SYNC itself, one per tick (python-can's periodic
+sender jitters by milliseconds). Per tick: ``wait_tick`` paces, checks heartbeats
+and emergencies and sends SYNC; the nodes sample and send their TPDOs; ``read``
+collects this SYNC's TPDOs (holding the last sample for at most
+``pdo_timeout_syncs - 1`` late SYNCs, then a :class:`~rig.errors.TimeoutFault`);
+``write`` sends the drive's RPDO (controlword + target torque), which the drive
+applies on arrival. The frame layout is documented in ``docs/can-frames.md``.
+
+The protocol is raw python-can frames through :mod:`drivers.can_master`, not the
+``canopen`` package: canopen dispatches received frames on a Notifier thread and
+its SDO client blocks for replies there, so a SYNC/TPDO exchange could not be
+made deterministic in virtual time, and every received frame would cost a
+thread hand-off inside the 3.3 ms tick. The tests use canopen as an independent
+reference for the SDO and CiA 402 details.
+
+With ``[can] simulated_nodes = true`` the nodes of :mod:`sim_backend.can_nodes`
+run in-process on the same channel: serviced inline (in virtual time, after each
+frame the backend sends) unless ``--realtime``, where they run in their own
+thread like real devices. Against real nodes the SYNC is always paced by the
+wall clock, whatever ``--realtime`` says.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+import uuid
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from drivers import can_cia402 as sm
+from drivers import can_protocol as p
+from drivers.can_master import CanMaster, NodeWatch
+from drivers.can_settings import CanSettings, check_cycle
+from rig.backend import Backend, Capabilities, TickInfo
+from rig.clock import DeadlineClock, VirtualClock, make_clock
+from rig.config import RigConfig
+from rig.errors import BackendError, BackendUnavailable, ConfigError, RigError, TimeoutFault
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class DriveFeedback:
+    """The drive's latest TPDOs, in SI units (diagnostics; the loop reads the IO module)."""
+
+    position_rad: float = 0.0
+    velocity_rad_s: float = 0.0
+    current_a: float = 0.0
+    statusword: int = 0
+
+    @property
+    def state(self) -> str:
+        return sm.state_of(self.statusword)
+
+
+@dataclass
+class CanStats:
+    syncs: int = 0
+    #: reads that returned a held sample because a PDO of this SYNC had not arrived
+    stale_reads: int = 0
+    #: commands beyond the drive's max torque, clipped to it (safety limits them first)
+    clipped_commands: int = 0
+
+
+class CanBackend(Backend):
+    """CANopen rig: SYNC producer, drive (CST, mode 10) and analog-input module.
+
+    Parameters
+    ----------
+    config : RigConfig
+        A configuration with a ``[can]`` table (see ``rig/configs/can-sim.toml``).
+    realtime : bool
+        Pace the SYNC to the wall clock (always so against real nodes) and run
+        simulated nodes in their own thread.
+    bus : can.BusABC, optional
+        An open python-can bus to use instead of opening ``[can] interface`` and
+        ``channel``; the caller keeps it (``close`` does not shut it down).
+    faults : iterable of objects with ``kind`` and ``at_s``
+        Faults for the simulated nodes (``can-frame-loss``, ``can-heartbeat-loss``).
+    seed : int, optional
+        Seed of the simulated physics (default: ``[sim] seed``).
+    **options
+        ``sim_threaded`` (bool) forces the simulated nodes' mode; ``physics_factory``
+        replaces ``RigPhysics`` (called as ``factory(config, dt, seed)``).
+    """
+
+    name = "can"
+
+    def __init__(self, config: RigConfig, *, realtime: bool = False, bus: Any = None,
+                 faults: Iterable[Any] = (), seed: int | None = None, **options: Any) -> None:
+        super().__init__(config, realtime=realtime, **options)
+        self.settings = CanSettings.from_config(config)
+        self._faults = tuple(faults)
+        if self._faults and not self.settings.simulated_nodes:
+            raise ConfigError("faults can be injected only into simulated CAN nodes "
+                              "([can] simulated_nodes = true)")
+        self._seed = seed
+        self._given_bus = bus
+        #: run simulated nodes in their own thread; None: only with --realtime
+        self._sim_threaded: bool | None = options.get("sim_threaded")
+        self._physics_factory = options.get("physics_factory")
+        self._virtual = self.settings.simulated_nodes and not realtime
+        self.channel = self.settings.channel
+        self.stats = CanStats()
+        self.feedback = DriveFeedback()
+        self.close_problems: list[str] = []
+        self.last_read_fresh = False
+        self._bus: Any = None
+        self._sim: Any = None
+        self._master: CanMaster | None = None
+        self._clock: VirtualClock | DeadlineClock | None = None
+        self._running = False
+        self._enabled = False
+        self._controlword = sm.CW_DISABLE_VOLTAGE
+        self._sync_index = -1
+        self._counts: tuple[int, ...] = (0, 0, 0, 0)
+        s = self.settings
+        self._drive = NodeWatch(s.drive_node_id, "CAN drive")
+        self._io = NodeWatch(s.io_node_id, "CAN IO module")
+        self._rpdo_cob = p.DRIVE_RPDO1.cob_id(s.drive_node_id)
+        self._rpdo = p.DRIVE_RPDO1.layout
+        self._tpdos = {
+            p.DRIVE_TPDO1.cob_id(s.drive_node_id): (self._drive, p.DRIVE_TPDO1, self._on_drive),
+            p.DRIVE_TPDO2.cob_id(s.drive_node_id): (self._drive, p.DRIVE_TPDO2, self._on_position),
+            p.IO_TPDO1.cob_id(s.io_node_id): (self._io, p.IO_TPDO1, self._on_analog)}
+        #: SYNC index of the latest arrival of each PDO sent at every SYNC (the supervised ones)
+        self._last_pdo = {cob: -1 for cob, (_, pdo, _) in self._tpdos.items()
+                          if pdo.transmission == p.TRANSMIT_ON_SYNC}
+        cal = config.calibration
+        self._volts_per_count = s.io_full_scale_v / p.COUNTS_FULL_SCALE
+        self._rad_per_count = 2 * math.pi / s.encoder_counts_per_rev
+        self._amps_per_permille = s.rated_current_a / 1000
+        self._max_command_v = s.max_torque_permille / 1000 * s.rated_current_a * cal.volts_per_amp
+
+    @property
+    def capabilities(self) -> Capabilities:
+        s = self.settings
+        fs = s.io_full_scale_v
+        return Capabilities(
+            name=self.name, hardware_clock=False,
+            clock="virtual" if self._virtual else "can-sync",
+            input_range_v=(-fs, fs), output_range_v=(-self._max_command_v, self._max_command_v),
+            rate_hz=s.rate_hz,
+            extra={"interface": s.interface, "channel": self.channel, "bitrate": str(s.bitrate),
+                   "drive_node_id": str(s.drive_node_id), "io_node_id": str(s.io_node_id),
+                   "simulated_nodes": str(s.simulated_nodes).lower(),
+                   "frame_layout": "docs/can-frames.md (CiA 402 CST, CiA 401 analog inputs)"})
+
+    # ---- open: bus, nodes, configuration by SDO ---------------------------------------------
+    def _open(self) -> None:
+        s = self.settings
+        try:
+            if self._given_bus is not None:
+                self._bus = self._given_bus
+            else:
+                if s.simulated_nodes and s.interface == "virtual":
+                    # a private channel per backend, so parallel runs never hear each other
+                    self.channel = f"{s.channel}-{uuid.uuid4().hex[:8]}"
+                self._bus = _open_bus(s.interface, self.channel, s.bitrate)
+            service = None
+            if s.simulated_nodes:
+                from sim_backend.can_nodes import SimulatedCanRig
+
+                self._sim = SimulatedCanRig(self.config, channel=self.channel,
+                                            faults=self._faults, seed=self._seed,
+                                            physics_factory=self._physics_factory)
+                threaded = self.realtime if self._sim_threaded is None else self._sim_threaded
+                if threaded:
+                    self._sim.start_thread()
+                else:
+                    service = self._sim.service
+            self._master = CanMaster(self._bus, channel=self.channel,
+                                     sdo_timeout_s=s.sdo_timeout_ms / 1000, service=service)
+            self._master.nodes = {n.node_id: n for n in (self._drive, self._io)}
+            for cob, (node, pdo, handler) in self._tpdos.items():
+                self._master.pdo_handlers[cob] = self._pdo_handler(cob, node, pdo.layout, handler)
+            self._configure()
+        except BaseException:
+            self._teardown()
+            raise
+
+    def _configure(self) -> None:
+        s, m, d, io = self.settings, self._master, self._drive, self._io
+        for node in (d, io):
+            m.nmt(p.NMT_RESET_COMMUNICATION, node)
+        m.wait_boot(s.boot_timeout_ms / 1000)
+        for node, profile in ((d, p.PROFILE_DRIVE), (io, p.PROFILE_IO)):
+            device_type = m.sdo_read(node, p.DEVICE_TYPE, 0)
+            if device_type & 0xFFFF != profile:
+                raise BackendError(f"{node.name} is not a CiA {profile} device (device type "
+                                   f"0x{device_type:08X}); check the node ids in [can]")
+            m.sdo_write(node, p.HEARTBEAT_PRODUCER, 0, s.heartbeat_ms)
+            m.sdo_write(node, p.HEARTBEAT_CONSUMER, 1,
+                        (s.master_node_id << 16) | s.heartbeat_timeout_ms)
+        m.sdo_write(d, p.MODES_OF_OPERATION, 0, p.MODE_CST)
+        m.sdo_write(d, p.RATED_CURRENT, 0, s.rated_current_ma)
+        m.sdo_write(d, p.MAX_TORQUE, 0, s.max_torque_permille)
+        m.sdo_write(d, p.QUICK_STOP_OPTION, 0, sm.QUICK_STOP_TO_DISABLED)
+        for node, pdos, unused in ((d, p.DRIVE_PDOS, (3, 4)), (io, p.IO_PDOS, (2, 3, 4))):
+            for pdo in pdos:
+                for index, sub, value in pdo.sdo_writes(node.node_id):
+                    m.sdo_write(node, index, sub, value)
+            for number in unused:
+                for index, sub, value in p.disable_pdo_writes("tx", number, node.node_id):
+                    try:
+                        m.sdo_write(node, index, sub, value)
+                    except TimeoutFault:
+                        raise
+                    except BackendError:
+                        pass  # a node without that PDO cannot send it either
+        mode = m.sdo_read(d, p.MODES_DISPLAY, 0)
+        if mode != p.MODE_CST:
+            raise BackendError(f"{d.name} did not take cyclic synchronous torque mode (mode "
+                               f"display 0x6061 is {mode}, wanted {p.MODE_CST})")
+
+    # ---- start: NMT operational, CiA 402 to operation enabled -------------------------------
+    def _start(self, rate_hz: float) -> None:
+        s, m, d = self.settings, self._master, self._drive
+        if abs(rate_hz - s.rate_hz) > 1e-9:
+            raise BackendError(f"the CAN bus is configured for {s.rate_hz:g} Hz ([can] rate_hz) "
+                               f"but the loop asked for {rate_hz:g} Hz")
+        try:
+            check_cycle(s, rate_hz)
+        except ConfigError as exc:
+            raise BackendError(str(exc)) from None
+        for node in (d, self._io):
+            m.sdo_write(node, p.COMM_CYCLE_PERIOD, 0, round(1e6 / rate_hz))
+        state = sm.state_of(m.sdo_read(d, p.STATUSWORD, 0))
+        if state in (sm.FAULT, sm.FAULT_REACTION_ACTIVE):
+            raise BackendError(f"{d.name} is in fault: find the cause, then reset it (controlword "
+                               f"0x0080) before a run")
+        self._clock = make_clock(not self._virtual, rate_hz)
+        self._period_s = 1.0 / rate_hz
+        self._sync_index = -1
+        for cob in self._last_pdo:  # in place: the PDO handlers hold this dict
+            self._last_pdo[cob] = -1
+        m.now = self._now
+        for node in (d, self._io):
+            m.nmt(p.NMT_START, node)
+        self._controlword = sm.CW_DISABLE_VOLTAGE
+        self._write(0.0)  # the drive holds a zero target before it is enabled
+        self._enabled = True  # from here on a stop must disable the drive, even if enabling fails
+        for cw in sm.enable_sequence(state):
+            self._command_state(cw, sm.expected_after(cw))
+        self._controlword = sm.CW_ENABLE_OPERATION
+        now = self._now()
+        for node in (d, self._io):
+            node.last_heartbeat_s = now  # supervision starts now
+        self._hb_period_s = s.heartbeat_ms / 1000
+        self._send_master_heartbeat()
+        self._next_hb_s = now + self._hb_period_s
+        self._clock.start()
+        self._running = True
+
+    def _command_state(self, controlword: int, *expected: str) -> None:
+        """Write a controlword by SDO and wait (bounded) for the drive to reach a state."""
+        m, d = self._master, self._drive
+        self._controlword = controlword
+        m.sdo_write(d, p.CONTROLWORD, 0, controlword)
+        deadline = time.monotonic() + self.settings.sdo_timeout_ms / 1000
+        while True:
+            state = sm.state_of(m.sdo_read(d, p.STATUSWORD, 0))
+            if state in expected or m.service is not None or time.monotonic() > deadline:
+                break
+            time.sleep(0.001)  # a real drive may take a few ms per transition
+        if state not in expected:
+            raise BackendError(f"{d.name} went to '{state}' instead of '{expected[0]}' after "
+                               f"controlword 0x{controlword:04X}")
+
+    # ---- the tick ---------------------------------------------------------------------------
+    def _now(self) -> float:
+        # virtual time is SYNC time; against a real or threaded bus, the wall clock
+        return self._sync_index * self._period_s if self._virtual else time.monotonic()
+
+    def _wait_tick(self) -> TickInfo:
+        if not self._running:
+            raise BackendError("the can backend was not started")
+        info = self._clock.wait()
+        m = self._master
+        m.drain()
+        self._sync_index += 1
+        m.check(self.settings.heartbeat_timeout_ms / 1000)
+        if self._now() >= self._next_hb_s:
+            self._send_master_heartbeat()
+            self._next_hb_s = max(self._next_hb_s + self._hb_period_s, self._now())
+        m.sync()
+        self.stats.syncs += 1
+        if m.service is not None:
+            m.service()
+        return info
+
+    def _read(self) -> np.ndarray:
+        if not self._running:
+            raise BackendError("the can backend was not started")
+        k, last, m = self._sync_index, self._last_pdo, self._master
+        if any(v != k for v in last.values()):
+            self._collect(k)
+        late = [cob for cob, v in last.items() if v != k]
+        self.last_read_fresh = not late
+        if late:
+            self.stats.stale_reads += 1
+            limit = self.settings.pdo_timeout_syncs
+            overdue = [cob for cob in late if last[cob] < 0 or k - last[cob] >= limit]
+            if overdue:
+                names = " and ".join(dict.fromkeys(self._tpdos[c][0].name for c in overdue))
+                cobs = ", ".join(f"0x{c:03X}" for c in overdue)
+                if all(last[c] < 0 for c in overdue):
+                    raise TimeoutFault(f"no PDO ({cobs}) from {names} after the first SYNC "
+                                       f"(check the node's PDO mapping and NMT state)")
+                raise TimeoutFault(f"no PDO ({cobs}) from {names} for {limit} SYNC periods "
+                                   f"({limit * self._period_s * 1e3:.1f} ms) after SYNC {k}")
+        m.check(None)
+        if self.feedback.statusword & 0x6F != 0x27:
+            raise BackendError(f"{self._drive.name} left operation enabled (it reports "
+                               f"'{self.feedback.state}')")
+        v = np.array(self._counts, dtype=float)
+        v *= self._volts_per_count
+        if self.settings.motor_speed_source == "drive":
+            v[1] = self.feedback.velocity_rad_s * self.config.calibration.volts_per_rad_s
+        return v
+
+    def _collect(self, k: int) -> None:
+        """Receive until every TPDO of SYNC ``k`` has arrived or the wait is over."""
+        m, last = self._master, self._last_pdo
+        if m.service is not None:
+            while any(v != k for v in last.values()) and m.recv(0.0):
+                pass
+            return
+        # the very first sample may take the whole PDO timeout; later ones only pdo_wait_ms
+        first = any(v < 0 for v in last.values())
+        wait = (self.settings.pdo_timeout_syncs * self._period_s if first
+                else self.settings.pdo_wait_ms / 1000)
+        deadline = time.monotonic() + wait
+        while any(v != k for v in last.values()):
+            left = deadline - time.monotonic()
+            if left <= 0 or not m.recv(left):
+                break
+
+    def _pdo_handler(self, cob: int, node: NodeWatch, layout: p.PdoLayout,
+                     handler: Callable[[tuple[int, ...]], None]) -> Callable[[bytearray], None]:
+        size, last, supervised = layout.size, self._last_pdo, cob in self._last_pdo
+
+        def on_pdo(data: bytearray) -> None:
+            if len(data) != size:
+                raise BackendError(f"PDO 0x{cob:03X} from {node.name} has {len(data)} bytes but "
+                                   f"its mapping has {size}; the node's PDO mapping is not the "
+                                   f"one in docs/can-frames.md")
+            handler(layout.decode(data))
+            if supervised:
+                last[cob] = self._sync_index
+
+        return on_pdo
+
+    def _on_drive(self, values: tuple[int, ...]) -> None:
+        sw, vel, cur = values
+        fb = self.feedback
+        fb.statusword = sw
+        fb.velocity_rad_s = vel * self._rad_per_count
+        fb.current_a = cur * self._amps_per_permille
+
+    def _on_position(self, values: tuple[int, ...]) -> None:
+        self.feedback.position_rad = values[0] * self._rad_per_count
+
+    def _on_analog(self, values: tuple[int, ...]) -> None:
+        self._counts = values
+
+    def _send_master_heartbeat(self) -> None:
+        self._master.send(p.HEARTBEAT_BASE + self.settings.master_node_id,
+                          bytes((p.STATE_OPERATIONAL,)), "master heartbeat")
+
+    def _write(self, command_v: float) -> None:
+        if self._master is None:
+            return
+        if not math.isfinite(command_v):
+            raise BackendError(f"the command {command_v} V is not a finite number")
+        amps = command_v / self.config.calibration.volts_per_amp
+        permille, clipped = p.amps_to_permille(amps, self.settings.rated_current_a,
+                                               self.settings.max_torque_permille)
+        if clipped:
+            self.stats.clipped_commands += 1
+        self._master.send(self._rpdo_cob, self._rpdo.encode(self._controlword, permille),
+                          "drive RPDO1 (target torque)")
+
+    # ---- stop and close ---------------------------------------------------------------------
+    def _safe_stop(self) -> None:
+        """Zero torque, quick stop, then disable voltage: the drive ends in switch on disabled."""
+        if not self._enabled:
+            return
+        self._enabled = False
+        m, d = self._master, self._drive
+        # the quick stop goes out by PDO first (no handshake, so it works even if SDO fails) ...
+        self._controlword = sm.CW_QUICK_STOP
+        self._write(0.0)
+        # ... and is then confirmed by SDO; a drive in fault has its power stage off already
+        m.sdo_write(d, p.CONTROLWORD, 0, sm.CW_QUICK_STOP)
+        self._command_state(sm.CW_DISABLE_VOLTAGE, sm.SWITCH_ON_DISABLED, sm.FAULT)
+
+    def close(self) -> None:
+        """Zero torque, disable the drive, NMT stop, release the bus; never raises."""
+        try:
+            super().close()
+        except Exception as exc:  # noqa: BLE001 - a close must always finish; say what failed
+            self.close_problems.append(str(exc))
+            log.warning("closing the CAN backend: %s", exc)
+            self._teardown()
+
+    def _close(self) -> None:
+        self._running = False
+        if self._master is not None and self._bus is not None:
+            for node in (self._drive, self._io):
+                try:
+                    self._master.nmt(p.NMT_STOP, node)
+                except RigError as exc:
+                    self.close_problems.append(str(exc))
+        self._teardown()
+
+    def _teardown(self) -> None:
+        self._running = self._enabled = False
+        self._master = None
+        sim, self._sim = self._sim, None
+        if sim is not None:
+            try:
+                sim.close()
+            except Exception as exc:  # noqa: BLE001 - the bus must still be released
+                self.close_problems.append(f"stopping the simulated nodes failed ({exc})")
+        bus, self._bus = self._bus, None
+        if bus is not None and bus is not self._given_bus:
+            try:
+                bus.shutdown()
+            except Exception as exc:  # noqa: BLE001
+                self.close_problems.append(f"shutting down the CAN bus failed ({exc})")
+
+
+def _open_bus(interface: str, channel: str, bitrate: int) -> Any:
+    try:
+        import can
+    except ImportError:
+        raise BackendUnavailable("the can backend needs python-can "
+                                 "(pip install python-can)") from None
+    kwargs: dict[str, Any] = {"interface": interface, "channel": channel}
+    if interface != "virtual":
+        kwargs["bitrate"] = bitrate
+    try:
+        return can.Bus(**kwargs)
+    except (can.CanError, OSError, ValueError, ImportError) as exc:
+        raise BackendUnavailable(f"the CAN interface '{interface}' channel '{channel}' could not "
+                                 f"be opened ({exc}); check [can] interface and channel, and "
+                                 f"that the adapter is connected and up") from None

@@ -1,0 +1,224 @@
+"""The paper's identification, end to end: preprocess (section 6), ORSE (section 3), unscale.
+
+:func:`fit` is what ``ident fit`` runs and :func:`sweep` what ``ident sweep`` runs
+(the paper's Tables 2-4). Both return :class:`FitResult` objects holding the
+model in volts, its modal form and the prediction-error ratios (40) against the
+data as preprocessed for the fit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .modal import ModalForm
+from .model import Model, default_names, jsonable, model_from_modal
+from .orse import N_SINGULAR_VALUES, OrseResult, as_signals, orse, orse_sweep
+from .preprocess import PreprocessOptions, PreprocessResult, preprocess
+from .validate import Validation, compare
+
+
+def mode_json(modal: ModalForm) -> list[dict[str, Any]]:
+    """The ``modes`` list of ``ident fit --json``: label, lambda, |lambda|, f, zeta."""
+    return [
+        {"label": mode.label, "lambda_re": float(mode.lam.real),
+         "lambda_im": float(mode.lam.imag), "abs": mode.abs,
+         "freq_hz": mode.freq_hz, "zeta": mode.zeta}
+        for mode in modal.modes
+    ]
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """An identified model and how well it fits its identification data.
+
+    Attributes
+    ----------
+    model : Model
+        The identified model in volts as a real block-diagonal modal realisation
+        (modes in the paper's order), with provenance in ``source``. The range-space
+        realisation ``A_bar, B_bar, C_bar`` is in ``orse`` (scaled units).
+    modal : ModalForm
+        Its modal form (volts), modes labelled as the paper does.
+    orse : OrseResult
+        The raw ORSE result, in the fit's scaled units.
+    prep : PreprocessResult
+        The preprocessed identification outputs and the scale factors.
+    validation : Validation
+        Eq (40) on the identification data (scaled units; the ratios are unit-free).
+    """
+
+    model: Model
+    modal: ModalForm
+    orse: OrseResult
+    prep: PreprocessResult
+    validation: Validation
+
+    @property
+    def order(self) -> int:
+        """Model order ``n``."""
+        return self.orse.order
+
+    @property
+    def block_rows(self) -> int:
+        """``q``."""
+        return self.orse.block_rows
+
+    @property
+    def samples(self) -> int:
+        """``K``."""
+        return int(self.prep.y.shape[0])
+
+    @property
+    def singular_values(self) -> np.ndarray:
+        """Leading singular values of ``R`` (Figure 4)."""
+        return self.orse.singular_values
+
+    @property
+    def delta(self) -> np.ndarray:
+        """Eq (40) ratios per output."""
+        return self.validation.delta
+
+    @property
+    def delta_mean(self) -> float:
+        """Their mean."""
+        return self.validation.delta_mean
+
+    @property
+    def stable(self) -> bool:
+        """Every ``|lambda| < 1``."""
+        return self.modal.stable
+
+    @property
+    def n_real(self) -> int:
+        """Number of real eigenvalues (the paper's "No. of real lambda_i")."""
+        return self.modal.n_real
+
+    def to_json(self, n_singular_values: int = N_SINGULAR_VALUES) -> dict[str, Any]:
+        """The ``ident fit --json`` object (SPEC 10); non-finite numbers become None."""
+        return jsonable({
+            "order": self.order,
+            "block_rows": self.block_rows,
+            "samples": self.samples,
+            "delta": [float(x) for x in self.delta],
+            "delta_mean": float(self.delta_mean),
+            "stable": self.stable,
+            "n_real": self.n_real,
+            "singular_values": [float(x) for x in self.singular_values[:n_singular_values]],
+            "modes": mode_json(self.modal),
+        })
+
+
+def _names(u, y, inputs, outputs):
+    ins, outs = default_names(u.shape[1], y.shape[1])
+    return tuple(inputs) or ins, tuple(outputs) or outs
+
+
+def _result(res: OrseResult, prep: PreprocessResult, dt: float, inputs, outputs,
+            source: Mapping[str, Any] | None, estimate_d: bool, estimate_x0: bool) -> FitResult:
+    provenance = {
+        "method": "orse",
+        "order": res.order,
+        "block_rows": res.block_rows,
+        "samples": int(prep.y.shape[0]),
+        "preprocess": prep.to_dict(),
+        "estimate_d": estimate_d,
+        "estimate_x0": estimate_x0,
+    }
+    if estimate_x0:  # in the saved model's (real modal) co-ordinates
+        provenance["x0"] = [float(x) for x in res.modal.real_state(res.eta0)]
+    provenance.update(source or {})
+    provenance["realisation"] = "real block-diagonal modal form, modes in paper order"
+    modal = res.modal.scale_outputs(1.0 / prep.scales)
+    model = model_from_modal(modal, inputs, outputs, provenance)
+    return FitResult(model, modal, res, prep, compare(prep.y, res.y_hat))
+
+
+def fit(
+    u: np.ndarray,
+    y: np.ndarray,
+    dt: float,
+    order: int,
+    block_rows: int | None = None,
+    *,
+    preprocess_options: PreprocessOptions | None = None,
+    inputs: Sequence[str] = (),
+    outputs: Sequence[str] = (),
+    estimate_d: bool = False,
+    estimate_x0: bool = False,
+    source: Mapping[str, Any] | None = None,
+) -> FitResult:
+    """Identify a model the paper's way: section-6 preprocessing, ORSE, unscaling.
+
+    Parameters
+    ----------
+    u : ndarray, shape (K, r)
+        Input (volts).
+    y : ndarray, shape (K, m)
+        Measured outputs (volts).
+    dt : float
+        Sample period (s), 1/300 on the rig.
+    order : int
+        Model order ``n``.
+    block_rows : int, optional
+        ``q > n``; ``5 n`` by default (section 6).
+    preprocess_options : PreprocessOptions, optional
+        Default: all of the paper's steps, with the outputs named ``*strain*`` made zero
+        mean. ``PreprocessOptions.off()`` disables everything.
+    inputs, outputs : sequence of str
+        Signal names (the rig's for 1 input and 4 outputs by default).
+    estimate_d, estimate_x0 : bool
+        Passed to :func:`ident.orse.orse`.
+    source : mapping, optional
+        Extra provenance (recording path, window) for the model file.
+
+    Returns
+    -------
+    FitResult
+
+    Raises
+    ------
+    OrderError, DataError
+        For impossible orders or block rows, too few samples, NaNs, a constant input.
+    """
+    u, y = as_signals(u, y)
+    inputs, outputs = _names(u, y, inputs, outputs)
+    options = preprocess_options or PreprocessOptions.for_outputs(outputs)
+    prep = preprocess(u, y, dt, options)
+    res = orse(u, prep.y, order, block_rows, dt=dt, estimate_d=estimate_d,
+               estimate_x0=estimate_x0)
+    return _result(res, prep, dt, inputs, outputs, source, estimate_d, estimate_x0)
+
+
+def sweep(
+    u: np.ndarray,
+    y: np.ndarray,
+    dt: float,
+    orders: Sequence[int],
+    block_rows: int | None = None,
+    *,
+    preprocess_options: PreprocessOptions | None = None,
+    inputs: Sequence[str] = (),
+    outputs: Sequence[str] = (),
+    estimate_d: bool = False,
+    estimate_x0: bool = False,
+    source: Mapping[str, Any] | None = None,
+) -> list[FitResult]:
+    """:func:`fit` at several orders (the paper's Tables 2-4), sharing the common work.
+
+    With one ``block_rows`` for all orders a single ``R`` and decomposition serve
+    them all; by default each order uses ``q = 5 n`` and only the preprocessing and
+    the pass over the data are shared. Each result equals the corresponding
+    :func:`fit` call.
+    """
+    u, y = as_signals(u, y)
+    inputs, outputs = _names(u, y, inputs, outputs)
+    options = preprocess_options or PreprocessOptions.for_outputs(outputs)
+    prep = preprocess(u, y, dt, options)
+    results = orse_sweep(u, prep.y, orders, block_rows, dt=dt, estimate_d=estimate_d,
+                         estimate_x0=estimate_x0)
+    return [_result(res, prep, dt, inputs, outputs, source, estimate_d, estimate_x0)
+            for res in results]

@@ -1,0 +1,216 @@
+"""Hankel-matrix products of ORSE (paper eqs 10, 11) without forming the Hankel matrices.
+
+ORSE needs only the three products ``Y Y^T``, ``Y U^T`` and ``U U^T`` of the block
+Hankel matrices (10) and (11). Block ``(i, j)`` of ``Y Y^T`` is a lagged sum
+
+    sum_{k=i}^{i+d-1} y(k) y(k + j - i)^T,
+
+which is the lag-``l`` sum over the whole record, ``G(l) = sum_k y(k) y(k+l)^T``,
+minus a short head (``k < i``) and a short tail (the last ``q - 1 - j`` terms). So
+the products cost one pass over the data for the ``q`` lag sums plus ``O(q^2)``
+edge corrections, instead of the ``O(q^2 m^2 d)`` work (and ``q m d`` memory) of
+the explicit matrices: an hour at 300 Hz with ``q = 100`` would need a 400 x
+1,080,000 matrix per signal.
+
+The lag sums are computed as one dense matrix product per chunk: with the signal
+cut into blocks of ``L = q`` samples and ``X`` holding one block per row,
+``X^T [X, X_next]`` contains every product ``z(k) z(k + l)^T`` with ``l < L``, and
+the lag sums are its diagonal sums. This keeps BLAS busy with large matrix
+products rather than ``q`` thin ones.
+
+:func:`hankel_products_direct` forms the matrices explicitly; it exists so tests can
+check the fast products against it on small data.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: samples processed per chunk by :func:`lag_sums` (bounds the temporary copies)
+CHUNK_SAMPLES = 1 << 17
+
+
+@dataclass(frozen=True)
+class HankelProducts:
+    """The products of the block Hankel matrices (10) and (11).
+
+    Attributes
+    ----------
+    YY : ndarray, shape (q m, q m)
+        ``Y Y^T``.
+    YU : ndarray, shape (q m, q r)
+        ``Y U^T``.
+    UU : ndarray, shape (q r, q r)
+        ``U U^T``.
+    block_rows : int
+        ``q``.
+    columns : int
+        ``d = K - q + 1``.
+    """
+
+    YY: np.ndarray
+    YU: np.ndarray
+    UU: np.ndarray
+    block_rows: int
+    columns: int
+
+
+def lag_sums(z: np.ndarray, max_lag: int) -> np.ndarray:
+    """Lagged sums ``G(l) = sum_{k=0}^{K-1-l} z(k) z(k+l)^T`` for ``l < max_lag``.
+
+    Parameters
+    ----------
+    z : ndarray, shape (K, p)
+        Signals, one column per channel.
+    max_lag : int
+        Number of lags (``q`` for Hankel matrices of ``q`` block rows).
+
+    Returns
+    -------
+    ndarray, shape (max_lag, p, p)
+        ``G[l, a, b] = sum_k z[k, a] z[k + l, b]``.
+
+    Examples
+    --------
+    >>> z = np.arange(6.0).reshape(3, 2)
+    >>> g = lag_sums(z, 2)
+    >>> bool(np.allclose(g[1], z[:2].T @ z[1:]))
+    True
+    """
+    z = np.asarray(z, dtype=float)
+    n_samples, p = z.shape
+    span = int(max_lag)
+    if span < 1:
+        raise ValueError(f"max_lag must be at least 1, got {max_lag}")
+    n_blocks = -(-n_samples // span)
+    per_chunk = max(1, CHUNK_SAMPLES // span)
+    # acc[t, a, s, b] = sum over blocks of z(block + t)_a z(block + s)_b, s < 2 span
+    acc = np.zeros((span * p, 2 * span * p))
+    for b0 in range(0, n_blocks, per_chunk):
+        b1 = min(n_blocks, b0 + per_chunk)
+        piece = np.zeros(((b1 - b0 + 1) * span, p))  # this chunk's blocks and the next one
+        stop = min(n_samples, (b1 + 1) * span)
+        piece[: stop - b0 * span] = z[b0 * span : stop]
+        blocks = piece.reshape(b1 - b0 + 1, span * p)
+        acc += blocks[:-1].T @ np.hstack([blocks[:-1], blocks[1:]])
+    acc = np.ascontiguousarray(acc.reshape(span, p, 2 * span, p).transpose(1, 3, 0, 2))
+    # G(l)[a, b] = sum_t acc[a, b, t, t + l]: a strided view walks those diagonals
+    s0, s1, s2, s3 = acc.strides
+    diagonals = np.lib.stride_tricks.as_strided(
+        acc, shape=(p, p, span, span), strides=(s0, s1, s3, s2 + s3), writeable=False
+    )
+    return np.ascontiguousarray(diagonals.sum(axis=3).transpose(2, 0, 1))
+
+
+def products_from_lags(lags: np.ndarray, z: np.ndarray, block_rows: int) -> np.ndarray:
+    """Assemble the full Hankel product ``Z Z^T`` (block rows ``q``) from lag sums.
+
+    Parameters
+    ----------
+    lags : ndarray, shape (L, p, p)
+        :func:`lag_sums` of ``z`` with ``L >= block_rows``.
+    z : ndarray, shape (K, p)
+        The same signals (only the first and last ``2 q`` samples are read).
+    block_rows : int
+        ``q``.
+
+    Returns
+    -------
+    ndarray, shape (q, p, q, p)
+        Block ``[i, :, j, :]`` is ``M(i, j) = sum_{k=0}^{d-1} z(i + k) z(j + k)^T``,
+        ``d = K - q + 1``.
+
+    Notes
+    -----
+    The first block row is the lag sum less its tail, ``M(0, j) = G(j) - sum_{k=d}^{K-1-j}
+    z(k) z(k+j)^T``; moving one block down a diagonal drops the first term and adds the
+    next, ``M(i+1, j+1) = M(i, j) - z(i) z(j)^T + z(i+d) z(j+d)^T``.
+    """
+    q = int(block_rows)
+    n_samples, p = z.shape
+    if lags.shape[0] < q:
+        raise ValueError(f"need {q} lag sums, got {lags.shape[0]}")
+    d = n_samples - q + 1
+    full = np.empty((q, p, q, p))
+    for j in range(q):
+        tail = z[d : n_samples - j].T @ z[d + j : n_samples]
+        full[0, :, j, :] = lags[j] - tail
+    full[1:, :, 0, :] = full[0, :, 1:, :].transpose(1, 2, 0)
+    head, late = z[: q - 1], z[d : d + q - 1]
+    for i in range(q - 1):
+        full[i + 1, :, 1:, :] = (
+            full[i, :, :-1, :]
+            - head[i][:, None, None] * head[None, :, :]
+            + late[i][:, None, None] * late[None, :, :]
+        )
+    return full
+
+
+def _split(full: np.ndarray, m: int, q: int, r: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    yy = full[:, :m, :, :m].reshape(q * m, q * m)
+    yu = full[:, :m, :, m:].reshape(q * m, q * r)
+    uu = full[:, m:, :, m:].reshape(q * r, q * r)
+    return yy, yu, uu
+
+
+def hankel_products(
+    u: np.ndarray, y: np.ndarray, block_rows: int, lags: np.ndarray | None = None
+) -> HankelProducts:
+    """``Y Y^T``, ``Y U^T``, ``U U^T`` of the Hankel matrices (10), (11), computed fast.
+
+    Parameters
+    ----------
+    u : ndarray, shape (K, r)
+        Inputs.
+    y : ndarray, shape (K, m)
+        Outputs.
+    block_rows : int
+        ``q``; the Hankel matrices have ``d = K - q + 1`` columns.
+    lags : ndarray, optional
+        :func:`lag_sums` of ``[y, u]`` with at least ``q`` lags, to share between
+        several ``q`` (order sweeps); computed when not given.
+
+    Returns
+    -------
+    HankelProducts
+        Equal to :func:`hankel_products_direct` up to rounding.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> u, y = rng.standard_normal((40, 1)), rng.standard_normal((40, 2))
+    >>> fast, slow = hankel_products(u, y, 5), hankel_products_direct(u, y, 5)
+    >>> bool(np.allclose(fast.YY, slow.YY) and np.allclose(fast.YU, slow.YU))
+    True
+    """
+    u = np.asarray(u, dtype=float)
+    y = np.asarray(y, dtype=float)
+    q = int(block_rows)
+    n_samples, m = y.shape
+    r = u.shape[1]
+    if not 1 <= q <= n_samples:
+        raise ValueError(f"block rows must be within 1..{n_samples}, got {q}")
+    z = np.hstack([y, u])
+    if lags is None:
+        lags = lag_sums(z, q)
+    yy, yu, uu = _split(products_from_lags(lags, z, q), m, q, r)
+    return HankelProducts(yy, yu, uu, q, n_samples - q + 1)
+
+
+def block_hankel(x: np.ndarray, block_rows: int) -> np.ndarray:
+    """The block Hankel matrix (10)/(11) of ``x`` (shape (K, c)): ``(q c) x (K - q + 1)``."""
+    x = np.asarray(x, dtype=float)
+    q = int(block_rows)
+    d = x.shape[0] - q + 1
+    return np.vstack([x[i : i + d].T for i in range(q)])
+
+
+def hankel_products_direct(u: np.ndarray, y: np.ndarray, block_rows: int) -> HankelProducts:
+    """The same products by forming the Hankel matrices explicitly (small data, tests)."""
+    big_y = block_hankel(y, block_rows)
+    big_u = block_hankel(u, block_rows)
+    return HankelProducts(
+        big_y @ big_y.T, big_y @ big_u.T, big_u @ big_u.T, int(block_rows), big_y.shape[1]
+    )

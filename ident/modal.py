@@ -1,0 +1,354 @@
+"""Modal form of a discrete state-space model (paper eqs 19-21), labels, frequency, damping.
+
+The eigendecomposition ``A_bar = Psi Lambda Psi^-1`` (19) gives modal states
+``eta = Psi^-1 z`` (20) and the modal model (21)
+
+    eta(k+1) = Lambda eta(k) + B_hat u(k),    y(k) = C_hat eta(k) + D u(k),
+
+with ``B_hat = Psi^-1 B_bar`` and ``C_hat = C_bar Psi`` (the paper prints
+``C_bar Psi^-1``, a typo: ``y = C_bar z = C_bar Psi eta``).
+
+Ordering and labels follow the paper (Tables 5, 7, 9): complex pairs first, sorted
+by natural frequency from high to low and labelled ``"1/2"``, ``"3/4"``, ...; then the
+real modes, sorted by ``|lambda|`` from high to low and labelled ``"n1+1"``, ... . A
+pair occupies two consecutive modal states, ``lambda`` (positive imaginary part) then
+its conjugate, and its ``B_hat`` rows and ``C_hat`` columns are exact conjugates.
+
+Natural frequency and damping come from ``lambda = exp((-zeta + j sqrt(1 - zeta^2))
+2 pi f dt)`` (section 6), i.e. from ``s = log(lambda) / dt``: ``f = |s| / (2 pi)``,
+``zeta = -Re(s) / |s|`` (negative for an unstable pair).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import LabelError, ModelFileError
+
+#: eigenvector condition number above which A is treated as not diagonalisable
+MAX_EIGVEC_COND = 1e12
+
+
+@dataclass(frozen=True)
+class Mode:
+    """One mode of a modal form: a complex pair or a real eigenvalue.
+
+    Attributes
+    ----------
+    label : str
+        ``"1/2"`` style for a pair, ``"13"`` style for a real mode.
+    index : tuple of int
+        The modal state(s) it occupies (two for a pair).
+    lam : complex
+        The eigenvalue (for a pair, the member with positive imaginary part).
+    freq_hz, zeta : float or None
+        Natural frequency and damping ratio; ``None`` for a real mode.
+    """
+
+    label: str
+    index: tuple[int, ...]
+    lam: complex
+    freq_hz: float | None
+    zeta: float | None
+
+    @property
+    def is_pair(self) -> bool:
+        """True for a complex-conjugate pair."""
+        return len(self.index) == 2
+
+    @property
+    def size(self) -> int:
+        """Number of states (2 for a pair, 1 for a real mode)."""
+        return len(self.index)
+
+    @property
+    def abs(self) -> float:
+        """``|lambda|``."""
+        return float(abs(self.lam))
+
+
+def freq_damping(lam: complex, dt: float) -> tuple[float, float]:
+    """Natural frequency (Hz) and damping ratio of a discrete eigenvalue (section 6).
+
+    Parameters
+    ----------
+    lam : complex
+        Discrete-time eigenvalue, ``lambda = exp(s dt)``.
+    dt : float
+        Sample period in seconds.
+
+    Returns
+    -------
+    freq_hz, zeta : float
+        ``f = |s| / 2 pi`` and ``zeta = -Re(s) / |s|`` with ``s = log(lambda) / dt``.
+
+    Examples
+    --------
+    >>> f, z = 8.9, 0.02
+    >>> lam = np.exp((-z + 1j * np.sqrt(1 - z * z)) * 2 * np.pi * f / 300)
+    >>> [round(v, 6) for v in freq_damping(lam, 1 / 300)]
+    [8.9, 0.02]
+    """
+    s = np.log(complex(lam)) / dt
+    wn = abs(s)
+    if wn == 0.0:
+        return 0.0, 1.0
+    return float(wn / (2 * np.pi)), float(-s.real / wn)
+
+
+def mode_slots(lam: np.ndarray) -> list[tuple[int, ...]]:
+    """Group the states of a modal-ordered eigenvalue vector into pairs and reals."""
+    slots: list[tuple[int, ...]] = []
+    i = 0
+    while i < len(lam):
+        if lam[i].imag > 0:
+            if i + 1 >= len(lam) or lam[i + 1] != np.conj(lam[i]):
+                raise ValueError(f"modal state {i} is complex but not followed by its conjugate")
+            slots.append((i, i + 1))
+            i += 2
+        elif lam[i].imag == 0:
+            slots.append((i,))
+            i += 1
+        else:
+            raise ValueError(f"modal state {i} has a negative imaginary part out of pair order")
+    return slots
+
+
+@dataclass(frozen=True)
+class ModalForm:
+    """A model in modal co-ordinates (21): diagonal ``Lambda``, ``B_hat``, ``C_hat``, ``D``.
+
+    Attributes
+    ----------
+    lam : ndarray, shape (n,), complex
+        Diagonal of ``Lambda`` in paper order (pairs as ``lambda, conj(lambda)``).
+    B : ndarray, shape (n, r), complex
+        ``B_hat``; the second row of a pair is the conjugate of the first (31).
+    C : ndarray, shape (m, n), complex
+        ``C_hat``; the second column of a pair is the conjugate of the first.
+    D : ndarray, shape (m, r)
+        Direct feed-through (real).
+    dt : float
+        Sample period in seconds.
+    modes : tuple of Mode
+        The modes in order, with their labels.
+    """
+
+    lam: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    dt: float
+    modes: tuple[Mode, ...]
+
+    @property
+    def n(self) -> int:
+        """Model order."""
+        return int(self.lam.shape[0])
+
+    @property
+    def m(self) -> int:
+        """Number of outputs."""
+        return int(self.C.shape[0])
+
+    @property
+    def r(self) -> int:
+        """Number of inputs."""
+        return int(self.B.shape[1])
+
+    @property
+    def labels(self) -> list[str]:
+        """Mode labels in order."""
+        return [mode.label for mode in self.modes]
+
+    @property
+    def n_real(self) -> int:
+        """Number of real eigenvalues."""
+        return sum(1 for mode in self.modes if not mode.is_pair)
+
+    @property
+    def stable(self) -> bool:
+        """True when every ``|lambda| < 1``."""
+        return bool(np.all(np.abs(self.lam) < 1.0))
+
+    def unstable_modes(self) -> list[Mode]:
+        """The modes with ``|lambda| >= 1``."""
+        return [mode for mode in self.modes if mode.abs >= 1.0]
+
+    def mode(self, label: str) -> Mode:
+        """The mode with this label; :class:`LabelError` listing the valid ones otherwise."""
+        for mode in self.modes:
+            if mode.label == label:
+                return mode
+        raise LabelError(
+            f"no mode labelled {label!r}; the model's modes are {', '.join(self.labels)}"
+        )
+
+    def scale_outputs(self, scales: np.ndarray) -> ModalForm:
+        """The same model with output ``i`` multiplied by ``scales[i]`` (rows of C and D)."""
+        s = np.asarray(scales, dtype=float).reshape(-1, 1)
+        return dataclasses.replace(self, C=self.C * s, D=self.D * s)
+
+    def real_state(self, eta: np.ndarray) -> np.ndarray:
+        """A modal state in the co-ordinates of :meth:`to_real` (``x1, x2 = Re, Im eta``)."""
+        x = np.zeros(self.n)
+        for mode in self.modes:
+            i = mode.index[0]
+            x[i] = eta[i].real
+            if mode.is_pair:
+                x[mode.index[1]] = eta[i].imag
+        return x
+
+    def to_real(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """A real block-diagonal realisation ``(A, B, C, D)`` of this modal form.
+
+        A pair ``lambda = a + j b`` with modal state ``eta = x1 + j x2`` becomes the
+        block ``[[a, -b], [b, a]]`` with input rows ``[Re b_hat; Im b_hat]`` and output
+        columns ``[2 Re c_hat, -2 Im c_hat]`` (the pair contributes ``2 Re(c_hat eta)``).
+        """
+        n = self.n
+        a = np.zeros((n, n))
+        b = np.zeros((n, self.r))
+        c = np.zeros((self.m, n))
+        for mode in self.modes:
+            if mode.is_pair:
+                i, j = mode.index
+                lam = self.lam[i]
+                a[i, i] = a[j, j] = lam.real
+                a[i, j], a[j, i] = -lam.imag, lam.imag
+                b[i], b[j] = self.B[i].real, self.B[i].imag
+                c[:, i], c[:, j] = 2 * self.C[:, i].real, -2 * self.C[:, i].imag
+            else:
+                (i,) = mode.index
+                a[i, i] = self.lam[i].real
+                b[i] = self.B[i].real
+                c[:, i] = self.C[:, i].real
+        return a, b, c, np.array(self.D, dtype=float)
+
+
+def _make_mode(label: str, index: tuple[int, ...], lam: complex, dt: float) -> Mode:
+    if len(index) == 2:
+        freq, zeta = freq_damping(lam, dt)
+        return Mode(label, index, complex(lam), freq, zeta)
+    return Mode(label, index, complex(lam.real), None, None)
+
+
+def eigen_modal(a: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, tuple[Mode, ...]]:
+    """Eigenvalues and eigenvectors of a real ``A`` in paper order, and the labelled modes.
+
+    Returns
+    -------
+    lam : ndarray, shape (n,), complex
+    psi : ndarray, shape (n, n), complex
+        ``A = Psi diag(lam) Psi^-1``; pair columns are exact conjugates.
+    modes : tuple of Mode
+
+    Raises
+    ------
+    ModelFileError
+        When ``A`` is not diagonalisable (eigenvector condition number above 1e12).
+    """
+    a = np.asarray(a, dtype=float)
+    n = a.shape[0]
+    if n == 0:
+        return np.zeros(0, complex), np.zeros((0, 0), complex), ()
+    w, v = np.linalg.eig(a)
+    w = np.asarray(w, dtype=complex)
+    v = np.asarray(v, dtype=complex)
+    pos = [i for i in range(n) if w[i].imag > 0]
+    real = [i for i in range(n) if w[i].imag == 0]
+    pos.sort(key=lambda i: (-freq_damping(w[i], dt)[0], -abs(w[i])))
+    real.sort(key=lambda i: -abs(w[i]))
+    lam = np.empty(n, complex)
+    psi = np.empty((n, n), complex)
+    modes = []
+    k = 0
+    for i in pos:
+        lam[k], lam[k + 1] = w[i], np.conj(w[i])
+        psi[:, k], psi[:, k + 1] = v[:, i], np.conj(v[:, i])
+        modes.append(_make_mode(f"{k + 1}/{k + 2}", (k, k + 1), w[i], dt))
+        k += 2
+    for i in real:
+        lam[k] = w[i].real
+        psi[:, k] = v[:, i].real
+        modes.append(_make_mode(f"{k + 1}", (k,), w[i], dt))
+        k += 1
+    if k != n:
+        raise ModelFileError("the eigenvalues of A do not come in conjugate pairs; is A real?")
+    cond = np.linalg.cond(psi)
+    if not np.isfinite(cond) or cond > MAX_EIGVEC_COND:
+        raise ModelFileError(
+            f"A is not diagonalisable (eigenvector condition number {cond:.3g}), "
+            "so it has no modal form"
+        )
+    return lam, psi, tuple(modes)
+
+
+def _conjugate_pairs(x: np.ndarray, modes: tuple[Mode, ...], axis: int) -> np.ndarray:
+    """Make pair members exact conjugates and real modes exactly real (along ``axis``)."""
+    x = np.array(x, dtype=complex)
+    view = np.moveaxis(x, axis, 0)
+    for mode in modes:
+        if mode.is_pair:
+            i, j = mode.index
+            view[j] = np.conj(view[i])
+        else:
+            view[mode.index[0]] = view[mode.index[0]].real
+    return x
+
+
+def modal_decomposition(
+    a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray | None, dt: float
+) -> tuple[ModalForm, np.ndarray]:
+    """:func:`modal_form` plus the eigenvector matrix ``Psi`` (19), so ``z = Psi eta`` (20)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    c = np.asarray(c, dtype=float)
+    d = np.zeros((c.shape[0], b.shape[1])) if d is None else np.asarray(d, dtype=float)
+    lam, psi, modes = eigen_modal(a, dt)
+    b_hat = _conjugate_pairs(np.linalg.solve(psi, b), modes, axis=0)
+    c_hat = _conjugate_pairs(c @ psi, modes, axis=1)
+    return ModalForm(lam, b_hat, c_hat, d, float(dt), modes), psi
+
+
+def modal_form(
+    a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray | None, dt: float
+) -> ModalForm:
+    """Transform a real state-space model to modal co-ordinates (eqs 19-21).
+
+    Parameters
+    ----------
+    a, b, c, d : ndarray
+        ``A_bar`` (n, n), ``B_bar`` (n, r), ``C_bar`` (m, n), ``D`` (m, r) or None for zero.
+    dt : float
+        Sample period in seconds.
+
+    Returns
+    -------
+    ModalForm
+        With ``B_hat = Psi^-1 B_bar`` and ``C_hat = C_bar Psi`` (the paper's eq 21 with its
+        typo fixed), modes ordered and labelled as in the paper.
+
+    Raises
+    ------
+    ModelFileError
+        When ``A`` is not diagonalisable.
+
+    Examples
+    --------
+    >>> lam = 0.95 * np.exp(1j * 0.2)
+    >>> a = np.array([[lam.real, -lam.imag, 0], [lam.imag, lam.real, 0], [0, 0, 0.5]])
+    >>> mf = modal_form(a, np.ones((3, 1)), np.ones((1, 3)), None, 1 / 300)
+    >>> mf.labels
+    ['1/2', '3']
+    """
+    return modal_decomposition(a, b, c, d, dt)[0]
+
+
+def relabel(modal: ModalForm) -> ModalForm:
+    """Re-derive paper-order labels for a modal form (e.g. after reduction)."""
+    a, b, c, d = modal.to_real()
+    return modal_form(a, b, c, d, modal.dt)

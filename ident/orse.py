@@ -1,0 +1,332 @@
+"""Observability Range Space Extraction (paper section 3, eqs 10-18).
+
+From the Hankel matrices ``Y`` (10) and ``U`` (11), ``Y = O_q X + H_q U`` (12).
+Post-multiplying by ``U_perp`` (17) removes the input term (18); in practice the
+observability range space is taken from the SVD of
+
+    R = Y U_perp Y^T = Y Y^T - Y U^T (U U^T)^+ (Y U^T)^T,
+
+which needs only the three products of :mod:`ident.hankel` (``U_perp``, a
+``d x d`` matrix, is never formed). ``R`` is symmetric positive semi-definite, so
+its SVD is an eigendecomposition. The first ``n`` singular vectors span
+``range(O_q)`` (16); ``C_bar`` is its first block row and ``A_bar`` solves the
+shift-invariance relation ``O_q[m:] = O_q[:-m] A_bar`` in least squares. ``B_bar``
+(and optionally ``D`` and the initial state) then follow by linear least squares
+on the data, computed in modal co-ordinates (see :mod:`ident.update`).
+
+:func:`orse_sweep` fits several orders from one ``R`` and one decomposition when
+they share the block rows, and from shared lag sums otherwise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from .errors import DataError, ModelFileError, OrderError
+from .hankel import hankel_products, lag_sums
+from .modal import ModalForm, modal_decomposition
+from .update import solve_input_matrix
+
+#: default number of leading singular values kept (the paper's Figure 4 shows 50)
+N_SINGULAR_VALUES = 50
+
+
+@dataclass(frozen=True)
+class OrseResult:
+    """An ORSE model in the co-ordinates of the extracted range space.
+
+    Attributes
+    ----------
+    A, B, C, D : ndarray
+        ``A_bar`` (n, n), ``B_bar`` (n, r), ``C_bar`` (m, n), ``D`` (m, r), in the units
+        of the data given (the fit's scaled units when called from :func:`ident.fit`).
+    x0 : ndarray, shape (n,)
+        Initial state (zero unless estimated).
+    singular_values : ndarray
+        Leading singular values of ``R`` (at least ``n`` of them).
+    order : int
+    block_rows : int
+    y_hat : ndarray, shape (K, m)
+        The model's output on the identification data.
+    modal : ModalForm
+        The same model in modal co-ordinates (19)-(21), with the least-squares
+        ``B_hat`` exactly as solved. Prefer it for simulating: an unstable mode whose
+        input row least squares set to zero stays exactly zero here, while the
+        range-space basis mixes rounding errors into it.
+    eta0 : ndarray, shape (n,), complex
+        Initial modal state (zero unless estimated).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    x0: np.ndarray
+    singular_values: np.ndarray
+    order: int
+    block_rows: int
+    y_hat: np.ndarray
+    modal: ModalForm
+    eta0: np.ndarray
+
+
+def default_block_rows(order: int) -> int:
+    """The paper's block rows, ``q = 5 n`` (section 6)."""
+    return 5 * int(order)
+
+
+def min_samples(order: int, block_rows: int, n_inputs: int) -> int:
+    """Fewest samples for which ``Y U_perp`` can have rank ``n``: ``d >= q r + n``."""
+    return int(block_rows) * (int(n_inputs) + 1) + int(order) - 1
+
+
+def as_signals(u: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Validate and shape data as ``u`` (K, r), ``y`` (K, m) float arrays.
+
+    Raises
+    ------
+    DataError
+        On mismatched lengths, non-finite values, an empty record or a constant input.
+    """
+    u = np.asarray(u, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if u.ndim == 1:
+        u = u[:, None]
+    if y.ndim == 1:
+        y = y[:, None]
+    if u.ndim != 2 or y.ndim != 2:
+        raise DataError(f"inputs and outputs must be 2-D (K, r) and (K, m), got {u.shape}, "
+                        f"{y.shape}")
+    if u.shape[0] != y.shape[0]:
+        raise DataError(f"the input has {u.shape[0]} samples but the output has {y.shape[0]}")
+    if u.shape[0] == 0 or u.shape[1] == 0 or y.shape[1] == 0:
+        raise DataError("the data are empty")
+    for name, x in (("input", u), ("output", y)):
+        bad = ~np.isfinite(x)
+        if bad.any():
+            k, ch = np.argwhere(bad)[0]
+            raise DataError(f"{name} {ch + 1} is not finite (NaN or infinite) at sample {k}")
+    flat = np.ptp(u, axis=0) == 0
+    if flat.any():
+        ch = int(np.argmax(flat))
+        raise DataError(
+            f"input {ch + 1} is constant ({u[0, ch]:g}) over the data; ORSE needs a varying "
+            "(persistently exciting) input"
+        )
+    if not np.any(y):
+        raise DataError("every output is zero over the data")
+    return u, y
+
+
+def check_order(order: int, block_rows: int, n_samples: int, n_inputs: int) -> None:
+    """Raise :class:`OrderError` or :class:`DataError` if ``(n, q)`` cannot be fitted."""
+    if int(order) != order or order < 1:
+        raise OrderError(f"the model order must be a positive integer, got {order}")
+    if int(block_rows) != block_rows or block_rows <= order:
+        raise OrderError(
+            f"block rows q = {block_rows} must be greater than the order n = {order} "
+            "(the paper uses q = 5n)"
+        )
+    need = min_samples(order, block_rows, n_inputs)
+    if n_samples < need:
+        raise DataError(
+            f"order {order} with {block_rows} block rows needs at least {need} samples, "
+            f"got {n_samples}"
+        )
+
+
+def reduced_r(products) -> np.ndarray:
+    """``R = YY^T - YU^T (UU^T)^+ (YU^T)^T`` (section 3), symmetrised."""
+    w, v = np.linalg.eigh(products.UU)
+    keep = w > w.max() * max(products.UU.shape) * np.finfo(float).eps
+    f = products.YU @ (v[:, keep] / np.sqrt(w[keep]))
+    r = products.YY - f @ f.T
+    return 0.5 * (r + r.T)
+
+
+def leading_eig(r: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``count`` largest eigenvalues (clipped at 0) and their vectors, descending."""
+    size = r.shape[0]
+    count = min(int(count), size)
+    w, v = scipy.linalg.eigh(r, subset_by_index=[size - count, size - 1], check_finite=False)
+    v = v[:, ::-1]
+    # fix each vector's sign (largest entry positive) so the realised basis is reproducible
+    big = np.argmax(np.abs(v), axis=0)
+    v = v * np.sign(v[big, np.arange(v.shape[1])])
+    return np.clip(w[::-1], 0.0, None), v
+
+
+def shift_invariance(obs: np.ndarray, m: int) -> np.ndarray:
+    """Least-squares ``A`` in ``obs[m:] = obs[:-m] A`` (the shift structure of eq 16).
+
+    ``obs`` has orthonormal columns, so the normal matrix of the upper part is
+    ``I - L^T L`` with ``L`` the last block row: well conditioned unless that block
+    carries nearly all of some column, in which case the SVD-based solver is used.
+    """
+    last = obs[-m:]
+    normal = np.eye(obs.shape[1]) - last.T @ last
+    if np.linalg.cond(normal) < 1e8:
+        return np.linalg.solve(normal, obs[:-m].T @ obs[m:])
+    return np.linalg.lstsq(obs[:-m], obs[m:], rcond=None)[0]
+
+
+def _realise(u, y, vectors, order, q, sv, dt, estimate_d, estimate_x0) -> OrseResult:
+    """A, C from the range space (16); B, D, x0 by least squares in modal co-ordinates."""
+    m = y.shape[1]
+    obs = vectors[:, :order]
+    c = obs[:m].copy()
+    a = shift_invariance(obs, m)
+    try:
+        modal, psi = modal_decomposition(a, np.zeros((order, u.shape[1])), c, None, dt)
+    except ModelFileError:
+        raise DataError(f"the order-{order} ORSE model has a defective A (no modal form); "
+                        "try another order") from None
+    fit = solve_input_matrix(modal, u, y, estimate_d=estimate_d, estimate_x0=estimate_x0)
+    modal = dataclasses.replace(modal, B=fit.B, D=fit.D)
+    b = np.real(psi @ fit.B)
+    x0 = np.real(psi @ fit.eta0)
+    return OrseResult(a, b, c, fit.D, x0, sv, int(order), int(q), fit.y_hat, modal, fit.eta0)
+
+
+def orse(
+    u: np.ndarray,
+    y: np.ndarray,
+    order: int,
+    block_rows: int | None = None,
+    *,
+    dt: float = 1.0,
+    estimate_d: bool = False,
+    estimate_x0: bool = False,
+    n_singular_values: int = N_SINGULAR_VALUES,
+) -> OrseResult:
+    """Identify a discrete state-space model by ORSE (eqs 10-18).
+
+    Parameters
+    ----------
+    u : ndarray, shape (K, r)
+        Input samples (preprocessed as the caller wishes; :func:`ident.fit` applies the
+        paper's section 6 steps first).
+    y : ndarray, shape (K, m)
+        Output samples.
+    order : int
+        Model order ``n``.
+    block_rows : int, optional
+        ``q``, greater than ``n``; the paper's ``5 n`` by default.
+    dt : float
+        Sample period; used only for the modal form's frequencies.
+    estimate_d : bool
+        Fit a direct term ``D`` (zero otherwise, as for the rig).
+    estimate_x0 : bool
+        Fit the initial state (zero otherwise: the data are taken to start at rest).
+    n_singular_values : int
+        How many leading singular values of ``R`` to keep in the result.
+
+    Returns
+    -------
+    OrseResult
+
+    Raises
+    ------
+    OrderError
+        ``n < 1`` or ``q <= n``.
+    DataError
+        Too few samples (``K - q + 1 < q r + n``), non-finite data, a constant input.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(1)
+    >>> u = rng.standard_normal((400, 1))
+    >>> y = np.zeros((400, 2))
+    >>> for k in range(1, 400):
+    ...     y[k] = 0.9 * y[k - 1] + [1.0, -0.5] * u[k - 1]
+    >>> fit = orse(u, y, order=1, block_rows=4)
+    >>> round(float(fit.A[0, 0]), 8)
+    0.9
+    """
+    u, y = as_signals(u, y)
+    q = default_block_rows(order) if block_rows is None else block_rows
+    check_order(order, q, y.shape[0], u.shape[1])
+    r = reduced_r(hankel_products(u, y, q))
+    sv, vectors = leading_eig(r, max(order, n_singular_values))
+    return _realise(u, y, vectors, order, q, sv, dt, estimate_d, estimate_x0)
+
+
+def singular_values(
+    u: np.ndarray, y: np.ndarray, block_rows: int, count: int | None = None
+) -> np.ndarray:
+    """Leading singular values of ``Y Y^T - Y U^T (U U^T)^+ (Y U^T)^T`` (Figure 4).
+
+    Parameters
+    ----------
+    u, y : ndarray
+        Input (K, r) and output (K, m).
+    block_rows : int
+        ``q``.
+    count : int, optional
+        How many to return (all ``q m`` by default).
+    """
+    u, y = as_signals(u, y)
+    q = int(block_rows)
+    if q < 1:
+        raise OrderError(f"block rows must be a positive integer, got {block_rows}")
+    if y.shape[0] - q + 1 < q * (u.shape[1] + 1):
+        raise DataError(f"{q} block rows need at least {q * (u.shape[1] + 2) - 1} samples, got "
+                        f"{y.shape[0]}")
+    r = reduced_r(hankel_products(u, y, q))
+    if count is None or count >= r.shape[0]:
+        return np.clip(np.linalg.eigvalsh(r)[::-1], 0.0, None)
+    return leading_eig(r, count)[0]
+
+
+def orse_sweep(
+    u: np.ndarray,
+    y: np.ndarray,
+    orders: Sequence[int],
+    block_rows: int | None = None,
+    *,
+    dt: float = 1.0,
+    estimate_d: bool = False,
+    estimate_x0: bool = False,
+    n_singular_values: int = N_SINGULAR_VALUES,
+) -> list[OrseResult]:
+    """ORSE at several orders, sharing the expensive work; equal to separate :func:`orse` calls.
+
+    Parameters
+    ----------
+    u, y : ndarray
+        Input (K, r) and output (K, m).
+    orders : sequence of int
+        Model orders.
+    block_rows : int, optional
+        One ``q`` for every order: then one ``R`` and one decomposition serve all of
+        them (the cheap sweep). When omitted each order uses the paper's ``q = 5 n``;
+        the lag sums (the pass over the data) are still shared.
+
+    Returns
+    -------
+    list of OrseResult
+        In the order of ``orders``.
+    """
+    u, y = as_signals(u, y)
+    orders = [int(n) for n in orders]
+    if not orders:
+        raise OrderError("no model orders given")
+    qs = [default_block_rows(n) if block_rows is None else int(block_rows) for n in orders]
+    for n, q in zip(orders, qs, strict=True):
+        check_order(n, q, y.shape[0], u.shape[1])
+    lags = lag_sums(np.hstack([y, u]), max(qs))
+    decomposed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for q in sorted(set(qs)):
+        want = max(max(n for n, qq in zip(orders, qs, strict=True) if qq == q), n_singular_values)
+        decomposed[q] = leading_eig(reduced_r(hankel_products(u, y, q, lags=lags)), want)
+    results = []
+    for n, q in zip(orders, qs, strict=True):
+        sv, vectors = decomposed[q]
+        keep = max(n, min(n_singular_values, len(sv)))
+        results.append(_realise(u, y, vectors, n, q, sv[:keep], dt, estimate_d, estimate_x0))
+    return results

@@ -1,0 +1,288 @@
+"""Data preprocessing before ORSE (paper section 6), each step switchable.
+
+In the paper's order:
+
+1. **Low-pass**: a second-order Butterworth filter, cut-off 50 Hz, on the outputs.
+   By default it runs forwards and backwards (zero phase, ``sosfiltfilt``): the
+   filtered outputs keep the plant's phase, so the identified model does not have
+   to spend states on the filter's own poles, and offline there is no causality to
+   respect. ``mode="causal"`` runs it once forwards (starting in steady state at the
+   first sample), as a real-time filter would; the model then includes the filter.
+   Note that zero-phase filtering squares the magnitude response (-6 dB at the
+   cut-off instead of -3 dB).
+2. **Bias removal**: each output's sensor offset is subtracted: its mean over the
+   leading rest samples, those before the input first leaves zero (at most
+   ``bias_samples``); with no rest period, the first sample. Causality (``D = 0``)
+   makes the outputs at those samples the sensor offsets.
+3. **Zero mean**: the listed outputs (the rig's strain bridges, outputs 3 and 4)
+   have their mean over the window removed, which absorbs bridge drift.
+4. **Zero initial output**: ``y(1) = 0`` for the other outputs (the identified model
+   starts at rest). It is not applied to the zero-mean outputs, whose mean the paper
+   fixes explicitly; subtracting their first sample as well would undo it.
+5. **Scaling**: each output is multiplied by ``s_i = max|u| / max|y_i|`` so every
+   output has the input's peak magnitude; this keeps the least-squares steps from
+   favouring the largest signals [6]. The identified ``C`` is divided by ``s_i``
+   afterwards (the model is stored in volts); the factors are kept so that rankings
+   can be expressed in the fit's scaled units, as the paper's Tables 5, 7, 9 are.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.signal
+
+from .errors import DataError
+
+
+@dataclass(frozen=True)
+class PreprocessOptions:
+    """Which section-6 steps to apply, and their settings.
+
+    Attributes
+    ----------
+    lowpass : bool
+        Apply the Butterworth low-pass to the outputs.
+    cutoff_hz : float
+        Its cut-off frequency (50 Hz in the paper).
+    filter_order : int
+        Its order (2 in the paper).
+    mode : str
+        ``"zero-phase"`` (default) or ``"causal"``.
+    bias : bool
+        Remove each output's sensor offset.
+    bias_samples : int
+        Longest leading rest segment averaged for the offset.
+    zero_mean : tuple of int
+        Outputs (0-based) made zero mean; the rig's strain bridges are ``(2, 3)``.
+    zero_initial : bool
+        Force ``y(1) = 0`` on the outputs not in ``zero_mean``.
+    scale : bool
+        Scale every output to the input's peak magnitude.
+    scales : tuple of float, optional
+        Fixed scale factors (a fit's), used instead of computing them.
+    """
+
+    lowpass: bool = True
+    cutoff_hz: float = 50.0
+    filter_order: int = 2
+    mode: str = "zero-phase"
+    bias: bool = True
+    bias_samples: int = 300
+    zero_mean: tuple[int, ...] = ()
+    zero_initial: bool = True
+    scale: bool = True
+    scales: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("zero-phase", "causal"):
+            raise DataError(f"filter mode must be 'zero-phase' or 'causal', got {self.mode!r}")
+        if self.lowpass and not (self.cutoff_hz > 0 and self.filter_order >= 1):
+            raise DataError("the low-pass filter needs a positive cut-off and order")
+        object.__setattr__(self, "zero_mean", tuple(int(i) for i in self.zero_mean))
+        if self.scales is not None:
+            object.__setattr__(self, "scales", tuple(float(s) for s in self.scales))
+
+    @classmethod
+    def off(cls) -> PreprocessOptions:
+        """Every step disabled (``--no-preprocess``)."""
+        return cls(lowpass=False, bias=False, zero_mean=(), zero_initial=False, scale=False)
+
+    @classmethod
+    def for_outputs(cls, outputs: Sequence[str], **changes: Any) -> PreprocessOptions:
+        """The paper's steps, with the outputs named ``*strain*`` made zero mean."""
+        strain = tuple(i for i, name in enumerate(outputs) if "strain" in name.lower())
+        return cls(zero_mean=strain, **changes)
+
+    @property
+    def enabled(self) -> bool:
+        """True when any step is on."""
+        return self.lowpass or self.bias or bool(self.zero_mean) or self.zero_initial or self.scale
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready description (stored in a model file's ``source``)."""
+        return {
+            "lowpass": {"enabled": self.lowpass, "cutoff_hz": self.cutoff_hz,
+                        "order": self.filter_order, "mode": self.mode},
+            "bias": {"enabled": self.bias, "max_samples": self.bias_samples},
+            "zero_mean": list(self.zero_mean),
+            "zero_initial": self.zero_initial,
+            "scale": self.scale,
+            "scales": None if self.scales is None else list(self.scales),
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> PreprocessOptions:
+        """Inverse of :meth:`to_dict` (missing keys take the defaults)."""
+        try:
+            low = data.get("lowpass", {})
+            bias = data.get("bias", {})
+            scales = data.get("scales")
+            return cls(
+                lowpass=bool(low.get("enabled", True)),
+                cutoff_hz=float(low.get("cutoff_hz", 50.0)),
+                filter_order=int(low.get("order", 2)),
+                mode=str(low.get("mode", "zero-phase")),
+                bias=bool(bias.get("enabled", True)),
+                bias_samples=int(bias.get("max_samples", 300)),
+                zero_mean=tuple(int(i) for i in data.get("zero_mean", ())),
+                zero_initial=bool(data.get("zero_initial", True)),
+                scale=bool(data.get("scale", True)),
+                scales=None if scales is None else tuple(float(s) for s in scales),
+            )
+        except (AttributeError, TypeError, ValueError) as exc:
+            raise DataError(f"the recorded preprocessing settings are malformed ({exc})") from None
+
+
+@dataclass(frozen=True)
+class PreprocessResult:
+    """Preprocessed outputs and what was done to them.
+
+    Attributes
+    ----------
+    y : ndarray, shape (K, m)
+        Outputs after every enabled step (scaled units when scaling is on).
+    scales : ndarray, shape (m,)
+        ``s_i``; ones when scaling is off. ``y = s * (filtered y - offsets)``.
+    offsets : ndarray, shape (m,)
+        Total constant removed from each (filtered) output, in volts.
+    options : PreprocessOptions
+        The options, with ``scales`` filled in.
+    """
+
+    y: np.ndarray
+    scales: np.ndarray
+    offsets: np.ndarray
+    options: PreprocessOptions
+
+    @property
+    def volts(self) -> np.ndarray:
+        """The preprocessed outputs before scaling (volts)."""
+        return self.y / self.scales
+
+    def to_dict(self) -> dict[str, Any]:
+        """Options plus the offsets, for a model's provenance."""
+        out = self.options.to_dict()
+        out["offsets"] = [float(x) for x in self.offsets]
+        return out
+
+
+def lowpass(y: np.ndarray, dt: float, cutoff_hz: float = 50.0, order: int = 2,
+            mode: str = "zero-phase") -> np.ndarray:
+    """Butterworth low-pass of each column of ``y`` (section 6).
+
+    Parameters
+    ----------
+    y : ndarray, shape (K, m)
+    dt : float
+        Sample period (s).
+    cutoff_hz : float
+        Cut-off, below the Nyquist frequency ``1 / (2 dt)``.
+    order : int
+        Filter order.
+    mode : str
+        ``"zero-phase"`` (forward-backward) or ``"causal"`` (forward, from steady state).
+
+    Raises
+    ------
+    DataError
+        When the cut-off is not below the Nyquist frequency or the record is too short
+        for the zero-phase filter's padding.
+    """
+    nyquist = 0.5 / dt
+    if not 0 < cutoff_hz < nyquist:
+        raise DataError(
+            f"the low-pass cut-off {cutoff_hz:g} Hz is not below the Nyquist frequency "
+            f"{nyquist:g} Hz of these data"
+        )
+    sos = scipy.signal.butter(order, cutoff_hz, fs=1.0 / dt, output="sos")
+    if mode == "causal":
+        zi = scipy.signal.sosfilt_zi(sos)[:, :, None] * y[0][None, None, :]
+        return scipy.signal.sosfilt(sos, y, axis=0, zi=zi)[0]
+    try:
+        return scipy.signal.sosfiltfilt(sos, y, axis=0)
+    except ValueError:
+        raise DataError(f"{y.shape[0]} samples are too few for the zero-phase filter") from None
+
+
+def rest_length(u: np.ndarray, limit: int) -> int:
+    """Leading samples before the input first leaves zero (at most ``limit``, at least 1)."""
+    moving = np.flatnonzero(np.any(u != 0, axis=1))
+    first = moving[0] if moving.size else u.shape[0]
+    return int(max(1, min(first, limit)))
+
+
+def preprocess(u: np.ndarray, y: np.ndarray, dt: float,
+               options: PreprocessOptions | None = None) -> PreprocessResult:
+    """Apply the paper's section-6 preprocessing to the outputs.
+
+    Parameters
+    ----------
+    u : ndarray, shape (K, r)
+        Inputs (used for the rest period and the scaling; never modified).
+    y : ndarray, shape (K, m)
+        Measured outputs (volts).
+    dt : float
+        Sample period (s).
+    options : PreprocessOptions, optional
+        Steps to apply; all of the paper's (without zero-mean outputs) by default.
+
+    Returns
+    -------
+    PreprocessResult
+
+    Examples
+    --------
+    >>> u = np.r_[np.zeros(5), np.ones(5)][:, None]
+    >>> y = np.c_[np.r_[np.full(6, 2.0), np.arange(4.0) + 3]]
+    >>> opts = PreprocessOptions(lowpass=False)
+    >>> preprocess(u, y, 0.01, opts).y.ravel()
+    array([0.  , 0.  , 0.  , 0.  , 0.  , 0.  , 0.25, 0.5 , 0.75, 1.  ])
+    """
+    options = options or PreprocessOptions()
+    u = np.asarray(u, dtype=float)
+    y = np.array(y, dtype=float)
+    if u.ndim == 1:
+        u = u[:, None]
+    m = y.shape[1]
+    bad = [i for i in options.zero_mean if not 0 <= i < m]
+    if bad:
+        raise DataError(f"zero-mean output index {bad[0]} is out of range for {m} outputs")
+    if options.lowpass:
+        y = lowpass(y, dt, options.cutoff_hz, options.filter_order, options.mode)
+    offsets = np.zeros(m)
+    if options.bias:
+        bias = y[: rest_length(u, options.bias_samples)].mean(axis=0)
+        y -= bias
+        offsets += bias
+    if options.zero_mean:
+        idx = list(options.zero_mean)
+        mean = y[:, idx].mean(axis=0)
+        y[:, idx] -= mean
+        offsets[idx] += mean
+    if options.zero_initial:
+        idx = [i for i in range(m) if i not in options.zero_mean]
+        first = y[0, idx].copy()
+        y[:, idx] -= first
+        offsets[idx] += first
+    scales = np.ones(m)
+    if options.scale:
+        if options.scales is not None:
+            if len(options.scales) != m:
+                raise DataError(f"{len(options.scales)} recorded scale factors for {m} outputs")
+            scales = np.array(options.scales)
+        else:
+            peak = np.max(np.abs(y), axis=0)
+            dead = np.flatnonzero(peak == 0)
+            if dead.size:
+                raise DataError(f"output {dead[0] + 1} is zero after preprocessing; it cannot "
+                                "be scaled")
+            scales = np.max(np.abs(u)) / peak
+        y *= scales
+    options = dataclasses.replace(options, scales=tuple(float(s) for s in scales)
+                                  if options.scale else None)
+    return PreprocessResult(y, scales, offsets, options)

@@ -1,0 +1,139 @@
+"""Ranking the modes: MRM (eq 26), MSV (eq 22) and Hankel singular values.
+
+* **MRM**, the modal response magnitude (26): for each mode (a pair counted once,
+  as its real response 2 Re(c_hat eta), eq 24; a real mode by eq 25), the largest
+  over the outputs of the mean absolute response to the *actual* input,
+  ``max_o (1/K) sum_k |y_eta_i(k)_o|``. It measures what a mode contributes to
+  the data.
+* **MSV**, the mode singular value (22), ``sqrt(|c_hat_i| (1 + |lambda_i| + ... +
+  |lambda_i|^(k-2)) |b_hat_i|)``, ``|c_hat_i|`` the norm of the modal output column,
+  ``|b_hat_i|`` of the modal input row and ``k`` the number of samples. It measures
+  the mode's pulse response, so a heavily damped mode the input drives hard ranks
+  low (the paper's Table 5, pair 9/10).
+* **Hankel singular values** of the stable part, the balanced-truncation view the
+  paper argues against, for comparison.
+
+Rankings are invariant to how the eigenvectors are normalised. The paper's tables
+are in the fit's scaled units: pass ``output_scale`` (a fit's scale factors) to
+rank in them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import scipy.linalg
+
+from .modal import ModalForm
+from .simulate import mode_responses
+
+
+def _scaled(modal: ModalForm, output_scale: Sequence[float] | None) -> ModalForm:
+    return modal if output_scale is None else modal.scale_outputs(np.asarray(output_scale))
+
+
+def mrm(modal: ModalForm, u: np.ndarray, output_scale: Sequence[float] | None = None
+        ) -> np.ndarray:
+    """Modal response magnitudes (eq 26), one per mode in ``modal.modes`` order.
+
+    Parameters
+    ----------
+    modal : ModalForm
+    u : ndarray, shape (K, r)
+        The actual input (the identification input in the paper).
+    output_scale : sequence of float, optional
+        Multiply output ``i`` by ``output_scale[i]`` first (the fit's scale factors).
+
+    Returns
+    -------
+    ndarray, shape (modes,)
+
+    Examples
+    --------
+    >>> from ident.modal import modal_form
+    >>> mf = modal_form(np.diag([0.5, 0.9]), np.ones((2, 1)), np.array([[1.0, 0.1]]), None, 1.0)
+    >>> [round(float(v), 4) for v in mrm(mf, np.ones((2000, 1)))]
+    [0.995, 1.998]
+    """
+    modal = _scaled(modal, output_scale)
+    return np.array([float(np.max(np.mean(np.abs(resp), axis=0)))
+                     for _, resp in mode_responses(modal, u)])
+
+
+def msv(modal: ModalForm, n_samples: int, output_scale: Sequence[float] | None = None
+        ) -> np.ndarray:
+    """Mode singular values (eq 22), one per mode (a pair's two members share one value).
+
+    Parameters
+    ----------
+    modal : ModalForm
+    n_samples : int
+        ``k`` of eq (22), the number of samples used.
+    output_scale : sequence of float, optional
+        As for :func:`mrm`.
+
+    Returns
+    -------
+    ndarray, shape (modes,)
+    """
+    modal = _scaled(modal, output_scale)
+    out = []
+    for mode in modal.modes:
+        i = mode.index[0]
+        c_norm = float(np.linalg.norm(modal.C[:, i]))
+        b_norm = float(np.linalg.norm(modal.B[i]))
+        if c_norm == 0.0 or b_norm == 0.0:
+            out.append(0.0)
+            continue
+        # in logarithms: for |lambda| > 1 the series overflows on long records
+        log_terms = np.log(c_norm) + _log_series(abs(modal.lam[i]), n_samples) + np.log(b_norm)
+        out.append(float(np.exp(0.5 * log_terms)) if log_terms < 1400 else np.inf)
+    return np.array(out)
+
+
+def _log_series(mag: float, n_samples: int) -> float:
+    """``log(1 + mag + ... + mag^(k-2))`` without overflow."""
+    terms = max(int(n_samples) - 1, 1)
+    if mag == 1.0:
+        return float(np.log(terms))
+    if mag < 1.0:
+        return float(np.log1p(-mag ** terms) - np.log1p(-mag))
+    # (mag^terms - 1) / (mag - 1) = mag^terms (1 - mag^-terms) / (mag - 1)
+    return float(terms * np.log(mag) + np.log1p(-mag ** -terms) - np.log(mag - 1.0))
+
+
+def ranks(values: Sequence[float]) -> np.ndarray:
+    """Ranks, 1 for the largest value (ties keep their order).
+
+    Examples
+    --------
+    >>> ranks([0.2085, 0.0848, 0.4822]).tolist()
+    [2, 3, 1]
+    """
+    order = np.argsort(-np.asarray(values, dtype=float), kind="stable")
+    out = np.empty(len(order), dtype=int)
+    out[order] = np.arange(1, len(order) + 1)
+    return out
+
+
+def hankel_singular_values(modal: ModalForm, output_scale: Sequence[float] | None = None
+                           ) -> np.ndarray:
+    """Hankel singular values of the model's stable part (modes with ``|lambda| < 1``).
+
+    Returns
+    -------
+    ndarray
+        Descending; empty when no mode is stable.
+    """
+    modal = _scaled(modal, output_scale)
+    keep = [mode for mode in modal.modes if mode.abs < 1.0]
+    if not keep:
+        return np.zeros(0)
+    from .reduce import reduce_modes
+
+    a, b, c, _ = reduce_modes(modal, [mode.label for mode in keep]).to_real()
+    wc = scipy.linalg.solve_discrete_lyapunov(a, b @ b.T)
+    wo = scipy.linalg.solve_discrete_lyapunov(a.T, c.T @ c)
+    ev = np.linalg.eigvals(wc @ wo)
+    return np.sort(np.sqrt(np.clip(ev.real, 0.0, None)))[::-1]

@@ -1,0 +1,450 @@
+"""RecordingWriter: the flexrig recording written off the control thread (SPEC 7).
+
+The 300 Hz control thread only appends a tuple to a list (well under 2 us); every
+``batch_size`` samples the list is handed, whole, to a writer thread through a
+bounded queue. The writer thread converts samples with numpy, closes a zstd chunk
+for every ``chunk_interval_s`` of samples and after ``chunk_interval_s`` of wall
+clock, hands every chunk to the OS at once (so ``kill -9`` loses at most about one
+chunk interval) and fsyncs at least once per ``chunk_interval_s`` of wall clock.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import queue
+import threading
+import time
+import warnings
+from itertools import chain
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from .. import __version__
+from ..errors import RecordingError
+from .chunks import ChunkBuilder, Other, samples_from_tuples
+from .file_writer import McapFile
+from .schemas import (
+    FORMAT,
+    IO_MESSAGE_ENCODING,
+    IO_SCHEMA_ENCODING,
+    IO_SCHEMA_NAME,
+    IO_SCHEMA_TEXT,
+    IO_TOPIC,
+    JSON_MESSAGE_ENCODING,
+    JSON_SCHEMA_ENCODING,
+    LOG_SCHEMA_NAME,
+    LOG_SCHEMA_TEXT,
+    LOG_TOPIC,
+    METADATA_NAME,
+    STATUS_SCHEMA_NAME,
+    STATUS_SCHEMA_TEXT,
+    STATUS_TOPIC,
+    log_level_value,
+)
+
+IO_CHANNEL, STATUS_CHANNEL, LOG_CHANNEL = 1, 2, 3
+_LIBRARY = f"flexrig {__version__} (rig.recording)"
+_SAMPLES, _BLOCK, _OTHER, _FLUSH, _CLOSE = range(5)
+_QUEUE_HIGH = 512  # queued items (batches of samples) before the producer waits
+
+
+class _ClosedBuffer:
+    """Stands in for the sample buffer once the writer is closed."""
+
+    def __init__(self, path: str) -> None:
+        self._path = path
+
+    def append(self, _item: object) -> None:
+        raise RecordingError(
+            f"The recording {self._path} is closed; no more samples can be written."
+        )
+
+    def __len__(self) -> int:
+        return 0
+
+
+def _jsonable(value: Any) -> Any:
+    """Replace what JSON (and Foxglove's JSON.parse) cannot hold: NaN, inf, numpy scalars."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, (str, int, float, bool)) or value is None:
+        return value
+    return str(value)
+
+
+def _encode_json(obj: Any) -> bytes:
+    try:
+        text = json.dumps(obj, allow_nan=False, separators=(",", ":"))
+    except (TypeError, ValueError):
+        text = json.dumps(_jsonable(obj), allow_nan=False, separators=(",", ":"))
+    return text.encode("utf-8")
+
+
+class _WriterThread(threading.Thread):
+    """Owns the file once started; fed by the queue. Holds no reference to the writer."""
+
+    def __init__(self, mcap: McapFile, items: queue.SimpleQueue, interval: float,
+                 start_time_ns: int | None, path: str) -> None:
+        super().__init__(name=f"recording-writer {Path(path).name}", daemon=True)
+        self.mcap = mcap
+        self.items = items
+        self.interval = interval
+        self.start_time_ns = start_time_ns
+        self.builder = ChunkBuilder(IO_CHANNEL)
+        self.error: BaseException | None = None
+        self._opened_at = 0.0  # monotonic time the current chunk got its first message
+        self._synced_at = time.monotonic()
+        self._pending: tuple | None = None  # an item taken from the queue, not yet handled
+
+    # -- the loop --------------------------------------------------------------
+
+    def run(self) -> None:
+        try:
+            self._loop()
+        except BaseException as exc:  # noqa: BLE001 - handed to the writer's next call
+            self.error = exc
+            self._drain_after_error()
+
+    def _loop(self) -> None:
+        while True:
+            if self.builder.empty:
+                timeout = None
+            else:
+                timeout = max(0.0, self._opened_at + self.interval - time.monotonic())
+            item, self._pending = self._pending, None
+            if item is None:
+                try:
+                    item = self.items.get(timeout=timeout)
+                except queue.Empty:
+                    item = None
+            if item is not None and item[0] == _SAMPLES:
+                self._gather_samples(item[1])
+            elif item is not None and self._handle(item):
+                return
+            if not self.builder.empty and time.monotonic() - self._opened_at >= self.interval:
+                self._close_chunk()
+
+    def _gather_samples(self, batch: list) -> None:
+        """Convert this batch with those already queued behind it (a fast producer).
+
+        The first queued item that is not samples is kept in ``_pending``.
+        """
+        batches = [batch]
+        n = len(batch)
+        while n < 65536:
+            try:
+                nxt = self.items.get_nowait()
+            except queue.Empty:
+                break
+            if nxt[0] != _SAMPLES:
+                self._pending = nxt
+                break
+            batches.append(nxt[1])
+            n += len(nxt[1])
+        joined = batch if len(batches) == 1 else list(chain.from_iterable(batches))
+        self._handle((_SAMPLES, joined))
+
+    def _handle(self, item: tuple) -> bool:
+        kind = item[0]
+        if kind == _SAMPLES:
+            if item[1]:
+                batch = item[1]
+                if self.start_time_ns is None:
+                    first = batch[0]
+                    self.start_time_ns = int(first[8]) - round(float(first[1]) * 1e9)
+                self._add_samples(samples_from_tuples(batch, self.start_time_ns))
+        elif kind == _BLOCK:
+            self._add_samples(item[1])
+        elif kind == _OTHER:
+            if self.builder.empty:
+                self._opened_at = time.monotonic()
+            self.builder.add_other(item[1])
+        elif kind == _FLUSH:
+            self._close_chunk()
+            self.mcap.sync(fsync=True)
+            self._synced_at = time.monotonic()
+            item[1].set()
+        elif kind == _CLOSE:
+            self._close_chunk()
+            self.mcap.finish()
+            self.mcap.sync(fsync=True)
+            item[1].set()
+            return True
+        return False
+
+    def _add_samples(self, samples: np.ndarray) -> None:
+        """Add samples, closing a chunk at every ``interval`` seconds of sample time."""
+        t = samples["t"]
+        while len(samples):
+            builder = self.builder
+            if builder.empty:
+                self._opened_at = time.monotonic()
+            first_t = builder.first_t if builder.n_io else float(t[0])
+            k = int(np.searchsorted(t, first_t + self.interval, side="left"))
+            if builder.n_io == 0:
+                k = max(k, 1)  # unordered or non-finite t still makes progress
+            if k >= len(samples):
+                builder.add_samples(samples)
+                return
+            if k > 0:
+                builder.add_samples(samples[:k])
+            self._close_chunk()
+            samples, t = samples[k:], t[k:]
+
+    def _close_chunk(self) -> None:
+        if self.builder.empty:
+            return
+        self.mcap.add_chunk(self.builder.build())
+        now = time.monotonic()
+        # the OS gets every chunk at once (survives kill -9); the disk at least once
+        # per interval of wall clock (survives power loss), without an fsync per chunk
+        # when an hour is written in seconds
+        fsync = now - self._synced_at >= self.interval
+        self.mcap.sync(fsync=fsync)
+        if fsync:
+            self._synced_at = now
+
+    def _drain_after_error(self) -> None:
+        try:
+            self.mcap.sync(fsync=False)
+        except (OSError, ValueError):
+            pass
+        while True:
+            item, self._pending = self._pending, None
+            if item is None:
+                item = self.items.get()
+            if item[0] in (_FLUSH, _CLOSE):
+                item[1].set()
+                if item[0] == _CLOSE:
+                    return
+
+
+class RecordingWriter:
+    """Write one run as a flexrig recording v1 (MCAP, SPEC 7).
+
+    Parameters
+    ----------
+    path
+        The ``.mcap`` file to create (its directory is created if needed).
+    metadata
+        The ``rig.experiment`` metadata record (strings); ``format`` is added.
+    config_text, config_name
+        The rig configuration, attached as ``application/toml`` (skipped when empty).
+    start_time_ns
+        Wall-clock time of the run's first tick; ``publish_time`` of a sample is this
+        plus ``t``. By default it is taken from the first sample's ``log_time_ns - t``.
+    chunk_interval_s
+        A chunk is closed (and handed to the OS) after this much sample time and
+        after this much wall clock, whichever comes first.
+    extra_attachments
+        Further ``(name, media_type, data)`` attachments (used by :func:`recover`).
+    batch_size
+        Samples handed to the writer thread at once.
+
+    Notes
+    -----
+    :meth:`write_sample`, :meth:`flush` and :meth:`close` belong to one thread (the
+    control thread, or whoever runs after it stopped); :meth:`write_status` and
+    :meth:`write_log` may be called from any thread.
+    """
+
+    def __init__(self, path: str | os.PathLike, *, metadata: dict[str, str],
+                 config_text: str = "", config_name: str = "rig.toml",
+                 start_time_ns: int | None = None, chunk_interval_s: float = 0.5,
+                 extra_attachments: Iterable[tuple[str, str, bytes]] = (),
+                 batch_size: int = 32) -> None:
+        self.path = os.fspath(path)
+        if not chunk_interval_s > 0:
+            raise ValueError(f"chunk_interval_s must be positive, not {chunk_interval_s!r}")
+        self._batch_size = max(1, int(batch_size))
+        self._buf: list | _ClosedBuffer = []
+        self._handed = 0
+        self._closed = False
+        self._status_seq = 0
+        self._log_seq = 0
+        self._seq_lock = threading.Lock()
+        meta = {str(k): str(v) for k, v in metadata.items()}
+        meta.setdefault("format", FORMAT)
+        try:
+            Path(self.path).parent.mkdir(parents=True, exist_ok=True)
+            fh = open(self.path, "wb")  # noqa: SIM115 - owned by the writer thread
+        except OSError as exc:
+            raise RecordingError(
+                f"Cannot create the recording {self.path}: {exc.strerror or exc}."
+            ) from None
+        try:
+            mcap = McapFile(fh, profile="", library=_LIBRARY)
+            for schema_id, name, encoding, text in (
+                (1, IO_SCHEMA_NAME, IO_SCHEMA_ENCODING, IO_SCHEMA_TEXT),
+                (2, STATUS_SCHEMA_NAME, JSON_SCHEMA_ENCODING, STATUS_SCHEMA_TEXT),
+                (3, LOG_SCHEMA_NAME, JSON_SCHEMA_ENCODING, LOG_SCHEMA_TEXT),
+            ):
+                mcap.add_schema(schema_id, name, encoding, text.encode())
+            mcap.add_channel(IO_CHANNEL, 1, IO_TOPIC, IO_MESSAGE_ENCODING)
+            mcap.add_channel(STATUS_CHANNEL, 2, STATUS_TOPIC, JSON_MESSAGE_ENCODING)
+            mcap.add_channel(LOG_CHANNEL, 3, LOG_TOPIC, JSON_MESSAGE_ENCODING)
+            mcap.add_metadata(METADATA_NAME, meta)
+            now = time.time_ns()
+            if config_text:
+                mcap.add_attachment(config_name, "application/toml", config_text.encode(), now, now)
+            for name, media_type, data in extra_attachments:
+                mcap.add_attachment(name, media_type, bytes(data), now, now)
+            mcap.sync(fsync=True)
+        except OSError as exc:
+            fh.close()
+            raise RecordingError(
+                f"Cannot write the recording {self.path}: {exc.strerror or exc}."
+            ) from None
+        self._fh = fh
+        # SimpleQueue: a put costs the control thread about a third of Queue's
+        self._items: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = _WriterThread(mcap, self._items, float(chunk_interval_s), start_time_ns,
+                                     self.path)
+        self._thread.start()
+
+    # -- the control thread's calls -----------------------------------------------
+
+    def write_sample(self, tick: int, t: float, command_v: float, reference_v: float,
+                     hub_angle_v: float, motor_speed_v: float, base_strain_v: float,
+                     mid_strain_v: float, log_time_ns: int) -> None:
+        """Record one tick (cheap: appends to a list; a full batch goes to the writer)."""
+        buf = self._buf
+        buf.append((tick, t, command_v, reference_v, hub_angle_v, motor_speed_v,
+                    base_strain_v, mid_strain_v, log_time_ns))
+        if len(buf) >= self._batch_size:
+            self._hand_over()
+
+    def _hand_over(self) -> None:
+        batch = self._buf
+        if not batch or isinstance(batch, _ClosedBuffer):
+            return
+        self._buf = []
+        self._handed += len(batch)
+        self._put((_SAMPLES, batch))
+
+    def _put(self, item: tuple) -> None:
+        self._check()
+        items = self._items
+        if items.qsize() > _QUEUE_HIGH:
+            # a producer far faster than the writer (an hour written in seconds):
+            # wait for it, so the queue's memory stays bounded
+            while items.qsize() > _QUEUE_HIGH // 2:
+                time.sleep(0.001)
+                self._check()
+        items.put(item)
+
+    def _check(self) -> None:
+        error = self._thread.error
+        if error is not None:
+            raise RecordingError(
+                f"Writing the recording {self.path} failed: {error}."
+            ) from error
+        if self._closed:
+            raise RecordingError(f"The recording {self.path} is closed.")
+
+    def _write_block(self, samples: np.ndarray) -> None:
+        """Queue a SAMPLE_DTYPE array with its own publish times (for :func:`recover`)."""
+        self._hand_over()
+        self._handed += len(samples)
+        self._put((_BLOCK, samples))
+
+    def write_status(self, status: dict, log_time_ns: int) -> None:
+        """Record one ``rig.Status`` message (JSON); the loop calls this once a second."""
+        with self._seq_lock:
+            seq = self._status_seq
+            self._status_seq += 1
+        self._put((_OTHER, Other(STATUS_CHANNEL, seq, int(log_time_ns), int(log_time_ns),
+                                 _encode_json(status))))
+
+    def write_log(self, level: str, message: str, *, name: str = "rig",
+                  log_time_ns: int | None = None, file: str = "", line: int = 0) -> None:
+        """Record a ``foxglove.Log`` entry; ``level`` is debug, info, warning, error or fatal."""
+        value = log_level_value(level)
+        stamp = time.time_ns() if log_time_ns is None else int(log_time_ns)
+        body = {
+            "timestamp": {"sec": stamp // 1_000_000_000, "nsec": stamp % 1_000_000_000},
+            "level": value,
+            "message": str(message),
+            "name": str(name),
+            "file": str(file),
+            "line": max(0, int(line)),
+        }
+        with self._seq_lock:
+            seq = self._log_seq
+            self._log_seq += 1
+        self._put((_OTHER, Other(LOG_CHANNEL, seq, stamp, stamp, _encode_json(body))))
+
+    def flush(self) -> None:
+        """Close the current chunk now and fsync the file (before exiting on a fault)."""
+        if self._closed:
+            return
+        self._hand_over()
+        done = threading.Event()
+        self._put((_FLUSH, done))
+        self._wait(done)
+        self._check()
+
+    def _wait(self, done: threading.Event) -> None:
+        while not done.wait(0.5):
+            if not self._thread.is_alive():
+                break
+
+    @property
+    def samples_written(self) -> int:
+        """Samples accepted by :meth:`write_sample` (and blocks) so far."""
+        return self._handed + len(self._buf)
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def close(self) -> None:
+        """Write what is pending, the summary section and the footer; safe to call twice."""
+        if self._closed:
+            return
+        try:
+            self._hand_over()
+        except RecordingError:
+            pass
+        self._buf = _ClosedBuffer(self.path)
+        self._closed = True
+        done = threading.Event()
+        self._items.put((_CLOSE, done))
+        self._wait(done)
+        self._thread.join(timeout=5.0)
+        self._fh.close()
+        error = self._thread.error
+        if error is not None:
+            raise RecordingError(f"Writing the recording {self.path} failed: {error}.") from error
+
+    def __enter__(self) -> RecordingWriter:
+        return self
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if exc_type is None:
+            self.close()
+            return
+        try:  # an error is already on its way out; do not hide it behind this one
+            self.close()
+        except RecordingError as err:
+            warnings.warn(str(err), RuntimeWarning, stacklevel=2)
+
+    def __del__(self) -> None:
+        if getattr(self, "_closed", True) or not hasattr(self, "_thread"):
+            return
+        warnings.warn(f"RecordingWriter for {self.path} was not closed", ResourceWarning,
+                      stacklevel=2)
+        try:
+            self.close()
+        except RecordingError:
+            pass
