@@ -125,11 +125,13 @@ def cmd_fit(args) -> int:
 def cmd_sweep(args) -> int:
     data = _data(args.file, args.start, args.duration)
     orders = parse_orders(args.orders)
+    progress = None
     if data.samples >= LONG_RECORD:
         _note(f"fitting {len(orders)} orders")
+        progress = lambda n: _note(f"order {n} done")  # noqa: E731
     results = sweep(data.u, data.y, data.dt, orders, args.block_rows,
                     preprocess_options=_options(args, data), inputs=data.inputs,
-                    outputs=data.outputs, source=data.source())
+                    outputs=data.outputs, source=data.source(), progress=progress)
     if args.json:
         _emit_json({"rows": [res.to_json() for res in results]})
     else:

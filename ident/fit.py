@@ -8,7 +8,7 @@ data as preprocessed for the fit.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -206,19 +206,20 @@ def sweep(
     estimate_d: bool = False,
     estimate_x0: bool = False,
     source: Mapping[str, Any] | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> list[FitResult]:
     """:func:`fit` at several orders (the paper's Tables 2-4), sharing the common work.
 
     With one ``block_rows`` for all orders a single ``R`` and decomposition serve
     them all; by default each order uses ``q = 5 n`` and only the preprocessing and
     the pass over the data are shared. Each result equals the corresponding
-    :func:`fit` call.
+    :func:`fit` call. ``progress`` is called with each order when it is done.
     """
     u, y = as_signals(u, y)
     inputs, outputs = _names(u, y, inputs, outputs)
     options = preprocess_options or PreprocessOptions.for_outputs(outputs)
     prep = preprocess(u, y, dt, options)
     results = orse_sweep(u, prep.y, orders, block_rows, dt=dt, estimate_d=estimate_d,
-                         estimate_x0=estimate_x0)
+                         estimate_x0=estimate_x0, progress=progress)
     return [_result(res, prep, dt, inputs, outputs, source, estimate_d, estimate_x0)
             for res in results]

@@ -21,7 +21,7 @@ they share the block rows, and from shared lag sums otherwise.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -293,6 +293,7 @@ def orse_sweep(
     estimate_d: bool = False,
     estimate_x0: bool = False,
     n_singular_values: int = N_SINGULAR_VALUES,
+    progress: Callable[[int], None] | None = None,
 ) -> list[OrseResult]:
     """ORSE at several orders, sharing the expensive work; equal to separate :func:`orse` calls.
 
@@ -306,6 +307,8 @@ def orse_sweep(
         One ``q`` for every order: then one ``R`` and one decomposition serve all of
         them (the cheap sweep). When omitted each order uses the paper's ``q = 5 n``;
         the lag sums (the pass over the data) are still shared.
+    progress : callable, optional
+        Called with each order once it is fitted (long records).
 
     Returns
     -------
@@ -329,4 +332,6 @@ def orse_sweep(
         sv, vectors = decomposed[q]
         keep = max(n, min(n_singular_values, len(sv)))
         results.append(_realise(u, y, vectors, n, q, sv[:keep], dt, estimate_d, estimate_x0))
+        if progress is not None:
+            progress(n)
     return results

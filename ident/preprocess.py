@@ -7,7 +7,9 @@ In the paper's order:
    filtered outputs keep the plant's phase, so the identified model does not have
    to spend states on the filter's own poles, and offline there is no causality to
    respect. ``mode="causal"`` runs it once forwards (starting in steady state at the
-   first sample), as a real-time filter would; the model then includes the filter.
+   first sample), as a real-time filter would; the model then includes the filter
+   (a 50 Hz pair with zeta 0.71). The paper's 19th-order model (Table 7) lists no
+   such mode, which suggests it filtered with zero phase too.
    Note that zero-phase filtering squares the magnitude response (-6 dB at the
    cut-off instead of -3 dB).
 2. **Bias removal**: each output's sensor offset is subtracted: its mean over the

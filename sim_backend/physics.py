@@ -269,13 +269,13 @@ class RigPhysics:
             ir = min(self._imax, max(-self._imax, ir - ie)) + ie
         s[nx] = ir
         s[nx + 1] = 0.0
-        s[nx + 2] = self._stop_torque(s.item(0))
+        theta = s.item(0)
+        s[nx + 2] = self._stop_torque(theta) if abs(theta) > self._stop_at else 0.0
         tc = self._tc
         if tc > 0:
             tf = -step.speed_row.dot(s) / step.speed_per_tf
             if -tc < tf < tc and abs(s.item(self._nq)) < _AT_REST:
                 # stiction: a shaft at rest that stays at rest keeps its angle exactly
-                theta = s.item(0)
                 s[nx + 1] = tf
                 out = step.g.dot(s)
                 out[0] = theta
@@ -386,7 +386,8 @@ class RigPhysics:
         yi = self._yi
         a, b, c, d = self._s[yi:yi + 4].tolist()
         if self._sigma is not None:
-            e = self._noise_row(self._tick)
+            k = self._tick - self._noise_block * _NOISE_BLOCK
+            e = self._noise[k] if 0 <= k < _NOISE_BLOCK else self._noise_row(self._tick)
             a, b, c, d = a + e[0], b + e[1], c + e[2], d + e[3]
         if self.params.quantization:
             lsb, lo, hi = self._adc
