@@ -119,10 +119,12 @@ class CanBackend(Backend):
         self._enabled = False
         self._controlword = sm.CW_DISABLE_VOLTAGE
         self._sync_index = -1
+        #: supervised TPDOs of the current SYNC still to come
+        self._pending = 0
         self._counts: tuple[int, ...] = (0, 0, 0, 0)
         s = self.settings
         self._drive = NodeWatch(s.drive_node_id, "CAN drive")
-        self._io = NodeWatch(s.io_node_id, "CAN IO module")
+        self._io = NodeWatch(s.io_node_id, "CAN IO module", sensor=True)
         self._rpdo_cob = p.DRIVE_RPDO1.cob_id(s.drive_node_id)
         self._rpdo = p.DRIVE_RPDO1.layout
         self._tpdos = {
@@ -201,19 +203,14 @@ class CanBackend(Backend):
         m.sdo_write(d, p.MODES_OF_OPERATION, 0, p.MODE_CST)
         m.sdo_write(d, p.RATED_CURRENT, 0, s.rated_current_ma)
         m.sdo_write(d, p.MAX_TORQUE, 0, s.max_torque_permille)
-        m.sdo_write(d, p.QUICK_STOP_OPTION, 0, sm.QUICK_STOP_TO_DISABLED)
+        m.sdo_write_optional(d, p.QUICK_STOP_OPTION, 0, sm.QUICK_STOP_TO_DISABLED)
         for node, pdos, unused in ((d, p.DRIVE_PDOS, (3, 4)), (io, p.IO_PDOS, (2, 3, 4))):
             for pdo in pdos:
                 for index, sub, value in pdo.sdo_writes(node.node_id):
                     m.sdo_write(node, index, sub, value)
-            for number in unused:
+            for number in unused:  # a node without that PDO cannot send it either
                 for index, sub, value in p.disable_pdo_writes("tx", number, node.node_id):
-                    try:
-                        m.sdo_write(node, index, sub, value)
-                    except TimeoutFault:
-                        raise
-                    except BackendError:
-                        pass  # a node without that PDO cannot send it either
+                    m.sdo_write_optional(node, index, sub, value)
         mode = m.sdo_read(d, p.MODES_DISPLAY, 0)
         if mode != p.MODE_CST:
             raise BackendError(f"{d.name} did not take cyclic synchronous torque mode (mode "
@@ -229,8 +226,8 @@ class CanBackend(Backend):
             check_cycle(s, rate_hz)
         except ConfigError as exc:
             raise BackendError(str(exc)) from None
-        for node in (d, self._io):
-            m.sdo_write(node, p.COMM_CYCLE_PERIOD, 0, round(1e6 / rate_hz))
+        for node in (d, self._io):  # optional for SYNC consumers (they may supervise it)
+            m.sdo_write_optional(node, p.COMM_CYCLE_PERIOD, 0, round(1e6 / rate_hz))
         state = sm.state_of(m.sdo_read(d, p.STATUSWORD, 0))
         if state in (sm.FAULT, sm.FAULT_REACTION_ACTIVE):
             raise BackendError(f"{d.name} is in fault: find the cause, then reset it (controlword "
@@ -289,6 +286,7 @@ class CanBackend(Backend):
         if self._now() >= self._next_hb_s:
             self._send_master_heartbeat()
             self._next_hb_s = max(self._next_hb_s + self._hb_period_s, self._now())
+        self._pending = len(self._last_pdo)
         m.sync()
         self.stats.syncs += 1
         if m.service is not None:
@@ -299,11 +297,13 @@ class CanBackend(Backend):
         if not self._running:
             raise BackendError("the can backend was not started")
         k, last, m = self._sync_index, self._last_pdo, self._master
-        if any(v != k for v in last.values()):
-            self._collect(k)
-        late = [cob for cob, v in last.items() if v != k]
-        self.last_read_fresh = not late
-        if late:
+        if k < 0:
+            raise BackendError("read() before the first wait_tick() of the can backend")
+        if self._pending:
+            self._collect()
+        self.last_read_fresh = not self._pending
+        if self._pending:
+            late = [cob for cob, v in last.items() if v != k]
             self.stats.stale_reads += 1
             limit = self.settings.pdo_timeout_syncs
             overdue = [cob for cob in late if last[cob] < 0 or k - last[cob] >= limit]
@@ -319,17 +319,20 @@ class CanBackend(Backend):
         if self.feedback.statusword & 0x6F != 0x27:
             raise BackendError(f"{self._drive.name} left operation enabled (it reports "
                                f"'{self.feedback.state}')")
-        v = np.array(self._counts, dtype=float)
+        counts = self._counts
+        v = np.array(counts, dtype=float)
         v *= self._volts_per_count
+        if p.COUNTS_INVALID in counts:  # the module has no valid reading on that input
+            v[np.array(counts) == p.COUNTS_INVALID] = math.nan
         if self.settings.motor_speed_source == "drive":
             v[1] = self.feedback.velocity_rad_s * self.config.calibration.volts_per_rad_s
         return v
 
-    def _collect(self, k: int) -> None:
-        """Receive until every TPDO of SYNC ``k`` has arrived or the wait is over."""
+    def _collect(self) -> None:
+        """Receive until every supervised TPDO of this SYNC has arrived or the wait is over."""
         m, last = self._master, self._last_pdo
         if m.service is not None:
-            while any(v != k for v in last.values()) and m.recv(0.0):
+            while self._pending and m.recv(0.0):
                 pass
             return
         # the very first sample may take the whole PDO timeout; later ones only pdo_wait_ms
@@ -337,7 +340,7 @@ class CanBackend(Backend):
         wait = (self.settings.pdo_timeout_syncs * self._period_s if first
                 else self.settings.pdo_wait_ms / 1000)
         deadline = time.monotonic() + wait
-        while any(v != k for v in last.values()):
+        while self._pending:
             left = deadline - time.monotonic()
             if left <= 0 or not m.recv(left):
                 break
@@ -352,8 +355,9 @@ class CanBackend(Backend):
                                    f"its mapping has {size}; the node's PDO mapping is not the "
                                    f"one in docs/can-frames.md")
             handler(layout.decode(data))
-            if supervised:
+            if supervised and last[cob] != self._sync_index:
                 last[cob] = self._sync_index
+                self._pending -= 1
 
         return on_pdo
 

@@ -14,7 +14,19 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from drivers import can_protocol as p
-from rig.errors import BackendError, TimeoutFault
+from rig.errors import BackendError, ReadError, TimeoutFault
+
+
+class SdoAbort(BackendError):
+    """A node refused an SDO transfer; ``code`` is the CiA 301 abort code."""
+
+    def __init__(self, message: str, code: int) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+#: abort codes that mean "this device does not have that object"
+ABSENT = (0x0602_0000, 0x0609_0011)
 
 
 @dataclass
@@ -23,6 +35,8 @@ class NodeWatch:
 
     node_id: int
     label: str  # "CAN drive", "CAN IO module"
+    #: the node digitises the sensors: its emergencies are read errors
+    sensor: bool = False
     state: int | None = None
     last_heartbeat_s: float = 0.0
     booted: bool = False
@@ -106,8 +120,9 @@ class CanMaster:
         elif base == p.EMCY_BASE and node_id:
             code, reg, desc = p.parse_emcy(msg.data)
             if code != 0 and self.fault is None:
-                self.fault = BackendError(f"{node.name} sent emergency 0x{code:04X} ({desc}, "
-                                          f"error register 0x{reg:02X})")
+                kind = ReadError if node.sensor else BackendError
+                self.fault = kind(f"{node.name} sent emergency 0x{code:04X} ({desc}, "
+                                  f"error register 0x{reg:02X})")
         elif base == p.SDO_TX_BASE:
             self._sdo_reply = (node_id, p.parse_sdo_reply(msg.data))
 
@@ -166,6 +181,16 @@ class CanMaster:
         if reply.kind != "download":
             raise BackendError(f"{node.name} gave an unexpected SDO reply to {what}")
 
+    def sdo_write_optional(self, node: NodeWatch, index: int, sub: int, value: int) -> bool:
+        """Write an object the profile makes optional; False if the device lacks it."""
+        try:
+            self.sdo_write(node, index, sub, value)
+        except SdoAbort as exc:
+            if exc.code not in ABSENT:
+                raise
+            return False
+        return True
+
     def sdo_read(self, node: NodeWatch, index: int, sub: int) -> int:
         what = f"reading 0x{index:04X}:{sub:02X}"
         reply = self._sdo(node, p.sdo_upload_request(index, sub), index, sub, what)
@@ -191,5 +216,6 @@ class CanMaster:
                                    f"{self.sdo_timeout_s * 1e3:.0f} ms")
         reply = got[1]
         if reply.kind == "abort":
-            raise BackendError(f"{node.name} refused {what} ({p.abort_text(reply.abort_code)})")
+            raise SdoAbort(f"{node.name} refused {what} ({p.abort_text(reply.abort_code)})",
+                           reply.abort_code)
         return reply

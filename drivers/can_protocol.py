@@ -9,6 +9,7 @@ constants, so change both together.
 
 from __future__ import annotations
 
+import math
 import struct
 from dataclasses import dataclass, field
 
@@ -224,15 +225,21 @@ IO_PDOS = (IO_TPDO1,)
 
 # ---- scales --------------------------------------------------------------------------------
 COUNTS_FULL_SCALE = 32767
+#: 0x8000: the IO module has no valid reading (wire break, sensor dropout); read as NaN
+COUNTS_INVALID = -32768
 
 
 def volts_to_counts(volts: float, full_scale_v: float) -> int:
     """An analog input in volts as the IO module's int16 count (saturating at +-32767)."""
+    if volts != volts:
+        return COUNTS_INVALID
     c = round(volts * COUNTS_FULL_SCALE / full_scale_v)
     return max(-COUNTS_FULL_SCALE, min(COUNTS_FULL_SCALE, c))
 
 
 def counts_to_volts(counts: int, full_scale_v: float) -> float:
+    if counts == COUNTS_INVALID:
+        return math.nan
     return counts * full_scale_v / COUNTS_FULL_SCALE
 
 

@@ -278,6 +278,8 @@ def preprocess(u: np.ndarray, y: np.ndarray, dt: float,
                 raise DataError(f"{len(options.scales)} recorded scale factors for {m} outputs")
             scales = np.array(options.scales)
         else:
+            if not np.any(u):
+                raise DataError("the input is zero, so the outputs cannot be scaled to its peak")
             peak = np.max(np.abs(y), axis=0)
             dead = np.flatnonzero(peak == 0)
             if dead.size:

@@ -204,6 +204,7 @@ def reduce_model(
         rows.append(("updated", final.n, validate(final, u, prep.y)))
     volts = final.scale_outputs(1.0 / scales)
     source = dict(model.source)
+    source.pop("x0", None)  # the parent's initial state has the parent's order
     source.update({
         "parent_order": model.n, "kept": list(keep), "update": update, "stabilized": stabilize,
         "order": final.n, "ranking": by,

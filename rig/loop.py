@@ -11,6 +11,7 @@ the loop writes 0 V before the recording is closed.
 from __future__ import annotations
 
 import math
+import os
 import signal
 import sys
 import threading
@@ -32,6 +33,8 @@ class StopFlag:
 
     def __init__(self) -> None:
         self.reason: str | None = None
+        #: signals received, the first one included
+        self.signals = 0
 
     def request(self, reason: str) -> None:
         if self.reason is None:
@@ -42,26 +45,46 @@ class StopFlag:
         return self.reason is not None
 
 
+#: the signals that stop a run (SIGHUP too where it exists: a closed terminal or ssh session)
+STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP")
+                     if hasattr(signal, name))
+
+
 @contextmanager
 def stop_on_signals(flag: StopFlag) -> Iterator[StopFlag]:
-    """Route SIGINT and SIGTERM to ``flag`` for the duration of a run.
+    """Route SIGINT, SIGTERM (and SIGHUP) to ``flag`` while the context is open.
 
-    A second signal is absorbed: the run is already stopping and must be allowed
-    to write 0 V and close its file.
+    Callers keep it open from before the backend opens until the recording and the
+    backend are closed, so that no signal can cut the closing short. Every signal
+    after the first is absorbed (with a note on standard error): the run is already
+    stopping and must be allowed to write 0 V and finish its file. Outside the main
+    thread signals cannot be handled, and the context does nothing.
     """
     if threading.current_thread() is not threading.main_thread():
         yield flag
         return
 
     def handler(signum: int, _frame: object) -> None:
+        flag.signals += 1
+        if flag.requested:
+            if flag.signals == 2:  # once: a held-down Ctrl-C must not flood the terminal
+                _note(b"rig: already stopping: 0 V is written, the recording is being closed\n")
+            return
         flag.request(signal.Signals(signum).name)
 
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
     try:
         yield flag
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+
+
+def _note(text: bytes) -> None:
+    try:
+        os.write(2, text)  # no buffered IO inside a signal handler
+    except OSError:
+        pass
 
 
 @dataclass
@@ -93,6 +116,8 @@ class LoopResult:
     interrupted: str | None = None
     timing: TimingStats = field(default_factory=TimingStats)
     wall_s: float = 0.0
+    #: log time of the run's end: the last tick's wall time (virtual for a virtual clock)
+    end_time_ns: int = 0
 
 
 class Recorder:
@@ -109,19 +134,25 @@ def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
              status_extra: dict | None = None) -> LoopResult:
     """Run ``n_ticks`` ticks (or until a trip or a stop request) and return the outcome.
 
-    The backend must be open. On return the command has been set to 0 V.
+    The backend must be open. On return the command has been set to 0 V. A trip
+    is detected and acted on in the same tick: that tick writes 0 V (and is
+    recorded with ``command_v = 0`` when its sample could be read), and the trip,
+    like a stop request, is logged with the wall time of the tick it happened in.
     """
     res = LoopResult()
     period_s = 1.0 / rate_hz
     period_ns = round(period_s * 1e9)
     timed = backend.capabilities.clock != "virtual"
-    starts = np.zeros(max(n_ticks, 1), dtype=np.int64)
+    # tick start times, for the jitter statistics of timed runs; grown as needed so
+    # that a long run does not reserve its whole length up front
+    starts = np.zeros(min(max(n_ticks, 1), 1 << 16) if timed else 1, dtype=np.int64)
     status_every = max(1, int(round(rate_hz)))
     wall0 = time.perf_counter()
     wait, read, write = backend.wait_tick, backend.read, backend.write
     sample = recorder.write_sample
     log = recorder.write_log
     i = 0
+    wall_ns = 0  # wall time of the latest tick (virtual time for a virtual clock)
     next_status = status_every
     next_progress = max(1, n_ticks // 20)
     try:
@@ -132,9 +163,11 @@ def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
             tick = info.tick
             if tick >= n_ticks:
                 break
+            wall_ns = info.wall_time_ns or time.time_ns()
             if stop.requested:
                 res.interrupted = stop.reason
-                log("warning", f"run stopped by {stop.reason} at tick {tick}; 0 V written")
+                log("warning", f"run stopped by {stop.reason} at tick {tick} "
+                               f"(t = {tick / rate_hz:.3f} s); 0 V written", log_time_ns=wall_ns)
                 break
             trip = safety.check_tick(info)
             try:
@@ -150,14 +183,17 @@ def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
             cmd_raw, ref = controller.command(tick, a0)
             cmd, event = safety.limit(cmd_raw)
             if event is not None:
-                log("warning", event, log_time_ns=info.wall_time_ns)
+                log("warning", event, log_time_ns=wall_ns)
                 if not math.isfinite(cmd_raw):
                     trip = trip or Trip("bad-command", event)
             if trip is not None:
                 cmd = 0.0
             write(cmd)
             sample(tick, tick / rate_hz, cmd, ref, a0, a1, a2, a3, info.wall_time_ns)
-            starts[i] = t0
+            if timed:
+                if i >= starts.size:
+                    starts = np.concatenate((starts, np.zeros_like(starts)))
+                starts[i] = t0
             i += 1
             res.last_tick = tick
             if timed and (info.late_s > safety.late_tolerance_s or info.missed
@@ -168,8 +204,9 @@ def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
                 break
             if i >= next_status:
                 next_status += status_every
-                recorder.write_status(_status(res, i, safety, starts[max(0, i - status_every):i],
-                                              period_s, tick, rate_hz, timed, status_extra),
+                recorder.write_status(_status(res, i, safety, starts[max(0, i - status_every):i]
+                                              if timed else starts[:0], period_s, tick, rate_hz,
+                                              timed, status_extra),
                                       info.wall_time_ns)
             if progress is not None and i >= next_progress:
                 next_progress += max(1, n_ticks // 20)
@@ -183,12 +220,15 @@ def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
     _zero(backend)
     if timed:
         res.timing = TimingStats.of(starts[:i], period_s)
+    end_ns = max(wall_ns, time.time_ns()) if timed or not wall_ns else wall_ns
+    res.end_time_ns = end_ns
     if res.trip is not None:
-        log("error", f"safety trip ({res.trip.kind}): {res.trip.message}; 0 V written")
+        log("error", f"safety trip ({res.trip.kind}): {res.trip.message}; 0 V written",
+            log_time_ns=end_ns)
     final = _status(res, i, safety, starts[:i] if timed else starts[:0], period_s, res.last_tick,
                     rate_hz, timed, status_extra)
     final["final"] = True
-    recorder.write_status(final, time.time_ns())
+    recorder.write_status(final, end_ns)
     return res
 
 
@@ -199,8 +239,8 @@ def _zero(backend: Backend) -> None:
         print(f"rig: warning: writing 0 V at the end of the run failed ({exc})", file=sys.stderr)
 
 
-def _status(res: LoopResult, samples: int, safety: SafetySupervisor, starts: np.ndarray, period_s: float,
-            tick: int, rate_hz: float, timed: bool, extra: dict | None) -> dict:
+def _status(res: LoopResult, samples: int, safety: SafetySupervisor, starts: np.ndarray,
+            period_s: float, tick: int, rate_hz: float, timed: bool, extra: dict | None) -> dict:
     c = safety.counters
     st = {
         "tick": int(max(tick, 0)),

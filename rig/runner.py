@@ -23,6 +23,7 @@ from rig import registry
 from rig.clock import enter_realtime, leave_realtime
 from rig.closed_loop import Controller
 from rig.config import RigConfig
+from rig.errors import Interrupted, RigError
 from rig.loop import LoopResult, StopFlag, run_loop, stop_on_signals
 from rig.safety import SafetySupervisor
 
@@ -61,7 +62,17 @@ def default_out(mode: str, directory: str | Path = "recordings") -> Path:
 
 def execute(exp: Experiment, *, progress: Callable[[int, int], None] | None = None,
             stop: StopFlag | None = None) -> RunOutcome:
-    """Run one experiment and return its outcome; the recording is always closed."""
+    """Run one experiment and return its outcome; the recording is always closed.
+
+    SIGINT, SIGTERM and SIGHUP are routed to ``stop`` from before the backend opens
+    until the recording and the backend are closed, so a signal (or a second one)
+    ends the run at the next tick and never cuts the closing short.
+
+    Raises
+    ------
+    Interrupted
+        A stop was requested before the run began (nothing was recorded).
+    """
     from rig.recording import RecordingWriter  # the recording module owns mcap
 
     cls = registry.backend_class(exp.backend)
@@ -70,38 +81,58 @@ def execute(exp: Experiment, *, progress: Callable[[int, int], None] | None = No
     stop = stop or StopFlag()
     rt_status = None
     affinity = _affinity()
-    backend = cls(exp.config, realtime=exp.realtime, **exp.backend_options)
-    with backend:
-        caps = backend.capabilities
-        safety = SafetySupervisor(exp.config, rate, output_range_v=max(map(abs, caps.output_range_v)))
-        start_ns = time.time_ns()
-        meta = _metadata(exp, caps, rate, start_ns)
-        exp.out.parent.mkdir(parents=True, exist_ok=True)
-        with RecordingWriter(exp.out, metadata=meta, config_text=exp.config.text,
-                             config_name=f"{exp.config.name}.toml", start_time_ns=start_ns) as writer:
-            writer.write_log("info", f"run started: {exp.controller.mode} on the {exp.backend} "
-                                     f"backend for {exp.duration_s:g} s at {rate:g} Hz")
-            if exp.realtime:
-                rt_status = enter_realtime()
-                writer.write_log("info" if rt_status.sched_fifo else "warning",
-                                 "realtime: " + rt_status.summary())
-            try:
-                with stop_on_signals(stop):
+    with stop_on_signals(stop):
+        _not_stopped(stop)
+        backend = cls(exp.config, realtime=exp.realtime, **exp.backend_options)
+        with backend:
+            caps = backend.capabilities
+            safety = SafetySupervisor(exp.config, rate,
+                                      output_range_v=max(map(abs, caps.output_range_v)),
+                                      input_range_v=max(map(abs, caps.input_range_v)))
+            _not_stopped(stop)
+            start_ns = time.time_ns()
+            meta = _metadata(exp, caps, rate, start_ns)
+            exp.out.parent.mkdir(parents=True, exist_ok=True)
+            with RecordingWriter(exp.out, metadata=meta, config_text=exp.config.text,
+                                 config_name=f"{exp.config.name}.toml",
+                                 start_time_ns=start_ns) as writer:
+                writer.write_log("info", f"run started: {exp.controller.mode} on the "
+                                         f"{exp.backend} backend for {exp.duration_s:g} s at "
+                                         f"{rate:g} Hz", log_time_ns=start_ns)
+                if exp.realtime:
+                    rt_status = enter_realtime()
+                    writer.write_log("info" if rt_status.sched_fifo else "warning",
+                                     "realtime: " + rt_status.summary(), log_time_ns=start_ns)
+                try:
                     result = run_loop(backend, exp.controller, safety, writer, n_ticks=n_ticks,
                                       rate_hz=rate, stop=stop, progress=progress,
                                       status_extra={"realtime": rt_status.summary()
                                                     if rt_status else "virtual clock"})
-            except BaseException as exc:
-                writer.write_log("fatal", f"run aborted by {type(exc).__name__}: {exc}; 0 V written")
-                raise
-            finally:
-                if rt_status is not None:
-                    leave_realtime(rt_status, affinity)
-            writer.write_log("info", f"run ended: {result.samples} samples, "
-                                     f"{result.overruns} overruns, "
-                                     f"{safety.counters.limited} limited commands")
+                except BaseException as exc:
+                    _log_abort(writer, exc)
+                    raise
+                finally:
+                    if rt_status is not None:
+                        leave_realtime(rt_status, affinity)
+                writer.write_log("info", f"run ended: {result.samples} samples, "
+                                         f"{result.overruns} overruns, "
+                                         f"{safety.counters.limited} limited commands",
+                                 log_time_ns=result.end_time_ns or None)
     return RunOutcome(exp.out, result, safety.counters.limited,
                       rt_status.summary() if rt_status else "")
+
+
+def _not_stopped(stop: StopFlag) -> None:
+    if stop.requested:
+        raise Interrupted(f"stopped by {stop.reason} before the run began; nothing was recorded")
+
+
+def _log_abort(writer: Any, exc: BaseException) -> None:
+    """Record why the run was aborted, without hiding ``exc`` behind a second error."""
+    try:
+        writer.write_log("fatal", f"run aborted by {type(exc).__name__}: {exc}; 0 V written")
+    except RigError:
+        pass  # the writer itself failed; its error is already on its way out
 
 
 def _affinity() -> set[int] | None:

@@ -17,6 +17,7 @@ import numpy as np
 
 from rig.backend import CHANNELS, TickInfo
 from rig.config import RigConfig
+from rig.errors import ConfigError
 
 #: one least-significant bit of a 12-bit +-10 V converter
 LSB_V = 20.0 / 4096
@@ -42,8 +43,19 @@ class Trip:
 class SafetySupervisor:
     """Limits the command and supervises samples and ticks for one run."""
 
-    def __init__(self, config: RigConfig, rate_hz: float, output_range_v: float = 10.0) -> None:
+    def __init__(self, config: RigConfig, rate_hz: float, output_range_v: float = 10.0,
+                 input_range_v: float = 10.0) -> None:
         lim = config.limits
+        if config.hub_angle_limit_v >= input_range_v:
+            # fail closed: a soft limit the potentiometer input cannot reach never trips
+            raise ConfigError(f"the hub-angle soft limit of +-{lim.hub_angle_limit_deg:g} degrees "
+                              f"is +-{config.hub_angle_limit_v:.3f} V, beyond the "
+                              f"+-{input_range_v:g} V the potentiometer input reads, so it could "
+                              f"never trip; lower limits.hub_angle_limit_deg")
+        if lim.saturation_v > input_range_v:
+            raise ConfigError(f"limits.saturation_v = {lim.saturation_v:g} V is beyond the "
+                              f"+-{input_range_v:g} V input range, so a saturated sensor could "
+                              f"never be detected; set it just inside the range")
         self.command_limit_v = lim.command_limit_v(config.calibration, output_range_v)
         self.current_limit_a = lim.current_limit_a
         self.angle_limit_v = config.hub_angle_limit_v
@@ -94,22 +106,29 @@ class SafetySupervisor:
 
     # -- samples and ticks ------------------------------------------------------------------
     def check_tick(self, info: TickInfo) -> Trip | None:
-        late = info.missed > 0 or info.late_s > self.late_tolerance_s
-        if info.missed:
-            self.counters.missed_ticks += info.missed
-        if late:
-            self.counters.late_ticks += 1
-            self._late_run += 1
-            if self._late_run >= self.watchdog_ticks:
-                return Trip("watchdog", f"watchdog: {self._late_run} consecutive late or missed "
-                                        f"ticks (limit {self.watchdog_ticks})")
-        else:
+        """The watchdog: a run of ``watchdog_ticks`` tick slots missed or begun late trips.
+
+        Missed ticks count one each, so a single stall that skipped many ticks trips
+        as surely as a run of late ones; a tick that begins on time ends the run.
+        """
+        late = info.late_s > self.late_tolerance_s
+        bad = info.missed + (1 if late else 0)
+        if not bad:
+            self._late_run = 0
+            return None
+        self.counters.missed_ticks += info.missed
+        self.counters.late_ticks += 1
+        self._late_run += bad
+        if self._late_run >= self.watchdog_ticks:
+            return Trip("watchdog", f"watchdog: {self._late_run} consecutive late or missed "
+                                    f"ticks (limit {self.watchdog_ticks}) at tick {info.tick}")
+        if not late:
             self._late_run = 0
         return None
 
     def check_sample(self, y: np.ndarray) -> Trip | None:
         angle, speed = float(y[0]), float(y[1])
-        for name, v in zip(CHANNELS, y):
+        for name, v in zip(CHANNELS, y, strict=True):
             if not math.isfinite(v):
                 return Trip("dropout", f"sensor dropout: {name} read {v} (no valid sample)")
             if abs(v) >= self.saturation_v:

@@ -23,8 +23,15 @@ The IO module reports ``physics.sensors()``; the drive reports
 integral) and feeds ``physics.advance`` the amplifier command for its target
 torque, or 0 V unless it is in Operation enabled, mode 10.
 
-Faults (``FaultSpec(kind, at_s)``-like objects): ``can-frame-loss`` stops every
-TPDO from ``at_s`` on; ``can-heartbeat-loss`` stops the nodes' heartbeats.
+Faults (objects with ``kind`` and ``at_s``, such as ``sim_backend.faults.FaultSpec``),
+active from the first SYNC whose sample time is at or after ``at_s``:
+``can-frame-loss`` stops every TPDO; ``can-heartbeat-loss`` stops the nodes'
+heartbeats; and the sensor faults of :mod:`sim_backend.faults` as the IO module
+shows them: ``stuck-angle`` (input 1 keeps its count), ``sensor-dropout`` (input 1
+reads 0x8000, no valid reading, which the backend turns into NaN), ``saturate``
+(input 3 at +32767) and ``read-error`` (EMCY 0x5000 from the IO module at the onset,
+a ``ReadError`` at the backend). ``late-ticks`` does not apply: the loop thread
+produces the SYNC, so its lateness is measured, not simulated.
 """
 
 from __future__ import annotations
@@ -39,7 +46,10 @@ from drivers.can_settings import CanSettings
 from rig.config import RigConfig
 from rig.errors import ConfigError
 
-CAN_FAULTS = ("can-frame-loss", "can-heartbeat-loss")
+#: what the simulated nodes can inject; ``late-ticks`` is not among them because the
+#: loop thread produces the SYNC: its lateness is measured, not simulated
+CAN_FAULTS = ("can-frame-loss", "can-heartbeat-loss", "read-error", "stuck-angle",
+              "sensor-dropout", "saturate")
 
 _RO = "ro"
 _RW = "rw"
@@ -408,12 +418,17 @@ class SimulatedCanRig:
         self.period_s = s.period_s
         self._volts_per_amp = config.calibration.volts_per_amp
         self._volts_per_rad_s = config.calibration.volts_per_rad_s
-        self._fault_at: dict[str, float] = {}
+        #: SYNC index from which each fault is active: the first whose sample time >= onset
+        self._onset: dict[str, float] = {}
         for f in faults:
             if f.kind not in CAN_FAULTS:
                 raise ConfigError(f"the simulated CAN nodes cannot inject '{f.kind}' (they know "
                                   f"{', '.join(CAN_FAULTS)})")
-            self._fault_at[f.kind] = min(float(f.at_s), self._fault_at.get(f.kind, math.inf))
+            k = max(0, math.ceil(float(f.at_s) * s.rate_hz - 1e-9))
+            self._onset[f.kind] = min(k, self._onset.get(f.kind, math.inf))
+        self._sensor_onset = min((v for kind, v in self._onset.items()
+                                  if not kind.startswith("can-")), default=math.inf)
+        self._stuck_counts: int | None = None
         if seed is None:
             seed = int(config.section("sim").get("seed", 0))
         self.physics = (physics_factory or _default_physics)(config, self.period_s, seed)
@@ -434,7 +449,8 @@ class SimulatedCanRig:
         self.nodes = {self.drive.node_id: self.drive, self.io.node_id: self.io}
 
     def fault_active(self, kind: str) -> bool:
-        return self.time_s >= self._fault_at.get(kind, math.inf)
+        """Whether ``kind`` is active at the current (or, before any, the first) SYNC."""
+        return max(self.sync_count - 1, 0) >= self._onset.get(kind, math.inf)
 
     def send(self, cob_id: int, data: bytes) -> None:
         self.bus.send(self._can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
@@ -482,6 +498,8 @@ class SimulatedCanRig:
                           self.period_s)
         self.io.sample(y)
         self.sync_count = k + 1
+        if k >= self._sensor_onset:
+            self._sensor_faults(k)
         if not self.fault_active("can-frame-loss"):
             frames = self.drive.sync_frames(k) + self.io.sync_frames(k)
             frames.sort()  # bus arbitration: the lower COB-ID goes first
@@ -489,6 +507,21 @@ class SimulatedCanRig:
                 self.send(cob, data)
         for node in self.nodes.values():
             node.supervise(t)
+
+    def _sensor_faults(self, k: int) -> None:
+        """The sensor faults of ``sim_backend.faults``, as the IO module would show them."""
+        on, od = self._onset, self.io.od
+        angle, base = (p.ANALOG_INPUT_16, 1), (p.ANALOG_INPUT_16, 3)
+        if k >= on.get("stuck-angle", math.inf):
+            if self._stuck_counts is None:
+                self._stuck_counts = od[angle]
+            od[angle] = self._stuck_counts
+        if k >= on.get("sensor-dropout", math.inf):
+            od[angle] = p.COUNTS_INVALID  # wire break: no valid reading
+        if k >= on.get("saturate", math.inf):
+            od[base] = p.COUNTS_FULL_SCALE
+        if k == on.get("read-error"):  # the ADC fails: emergency before this SYNC's TPDOs
+            self.send(p.EMCY_BASE + self.io.node_id, p.emcy_frame(0x5000, 0x81))
 
     # ---- threaded mode ----------------------------------------------------------------------
     def start_thread(self) -> None:

@@ -71,7 +71,11 @@ def test_open_start_tick_read_write_close():
         assert (caps.name, caps.clock, caps.rate_hz, caps.channels) == ("can", "virtual", RATE,
                                                                         CHANNELS)
         assert caps.output_range_v == (-5.0, 5.0)
+        with pytest.raises(BackendError, match="not running"):
+            b.wait_tick()
         b.start()
+        with pytest.raises(BackendError, match="before the first wait_tick"):
+            b.read()
         y = _run(b, 30, lambda k: 0.5)
         assert y.shape == (30, 4) and np.isfinite(y).all()
         assert b.last_read_fresh and b.stats.syncs == 30 and b.stats.stale_reads == 0
@@ -373,9 +377,9 @@ def test_an_unknown_interface_is_unavailable():
 def test_faults_need_simulated_nodes():
     with pytest.raises(ConfigError, match="simulated"):
         CanBackend(_config(simulated_nodes="false"), faults=[FaultRequest("can-frame-loss", 1)])
-    with pytest.raises(ConfigError, match="cannot inject 'stuck-angle'"):
+    with pytest.raises(ConfigError, match="cannot inject 'late-ticks'"):
         SimulatedCanRig(load_config("can-sim"), channel="x-unused",
-                        faults=[FaultRequest("stuck-angle", 1)])
+                        faults=[FaultRequest("late-ticks", 1)])
 
 
 def test_motor_speed_from_the_drive():
@@ -550,3 +554,52 @@ def test_virtual_time_throughput():
         rate = n / (time.perf_counter() - t0)
     print(f"can backend + simulated nodes: {rate:.0f} ticks/s in virtual time")
     assert rate >= 3000
+
+
+# ---- the simulator's sensor faults, as the IO module shows them ---------------------------------
+def _first_bad(at: float, kind: str, command=lambda k: 1.0):
+    with _backend(faults=[FaultRequest(kind, at)]) as b:
+        b.start()
+        return _run(b, 150, command)
+
+
+def test_sensor_dropout_reads_nan_from_the_onset():
+    y = _first_bad(0.2, "sensor-dropout")
+    onset = math.ceil(0.2 * RATE)
+    assert np.isfinite(y[:onset]).all()
+    assert np.isnan(y[onset:, 0]).all() and np.isfinite(y[onset:, 1:]).all()
+
+
+def test_stuck_angle_and_saturate():
+    y = _first_bad(0.2, "stuck-angle")
+    onset = math.ceil(0.2 * RATE)
+    assert np.ptp(y[onset - 10:onset, 0]) > 0  # moving before ...
+    assert (y[onset:, 0] == y[onset, 0]).all()  # ... frozen after
+    y = _first_bad(0.1, "saturate")
+    onset = math.ceil(0.1 * RATE)
+    assert (y[:onset, 2] < 9.95).all() and (y[onset:, 2] == 10.0).all()
+
+
+def test_read_error_is_an_io_module_emergency():
+    from rig.errors import ReadError
+
+    with _backend(faults=[FaultRequest("read-error", 0.1)]) as b:
+        b.start()
+        k, exc = _ticks_until_fault(b, 100)
+    assert k == math.ceil(0.1 * RATE) and isinstance(exc, ReadError)
+    assert "CAN IO module (node 2) sent emergency 0x5000 (device hardware" in str(exc)
+
+
+def test_late_ticks_do_not_apply_to_the_can_nodes():
+    with pytest.raises(ConfigError, match="cannot inject 'late-ticks'"):
+        _backend(faults=[FaultRequest("late-ticks", 1.0)]).open()
+
+
+def test_optional_objects_may_be_missing():
+    with _backend() as b:
+        del b._sim.io.od[(p.COMM_CYCLE_PERIOD, 0)]  # a plain CiA 401 module may not have it
+        b.start()
+        assert np.isfinite(_run(b, 3)).all()
+        with pytest.raises(BackendError, match="0x1006:00 .*does not exist"):
+            b._master.sdo_read(b._io, p.COMM_CYCLE_PERIOD, 0)  # it really is absent
+    assert b.close_problems == []

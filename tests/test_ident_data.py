@@ -72,7 +72,9 @@ def test_workflow_rows_agree_with_the_fit():
     assert (name, order) == ("original", 12)
     # the saved model simulated on freshly preprocessed data: the fit's own ratios
     assert np.allclose(original.delta, res.delta, rtol=1e-6)
-    assert red.rows[2][2].delta_mean <= red.rows[1][2].delta_mean
+    # B's update minimises the squared error in the fit's scaled units (eq 30)
+    sse = [np.sum((red.y - v.y_hat) ** 2) for _, _, v in red.rows]
+    assert sse[2] <= sse[1]
     assert red.model.n == 8 and red.model.source["kept"] == red.kept
     table = ident.mode_table(res.model, u)
     assert len(table.mrm) == len(res.modal.modes)

@@ -105,14 +105,15 @@ def test_updates_never_fit_worse_than_truncation(identified, order):
     mf, u, y = identified
     reduced = reduce_modes(mf, select_by_rank(mf, mrm(mf, u), order))
     assert reduced.n == order
-    base = prediction_error(y, simulate(reduced, u))[1]
+    base = np.sum((y - simulate(reduced, u)) ** 2)  # the least-squares objective (30), (39)
+    base_ratio = prediction_error(y, simulate(reduced, u))[1]
     for update in (update_b, update_c):
         new = update(reduced, u, y)
         assert np.array_equal(new.lam, reduced.lam)
-        err = prediction_error(y, simulate(new, u))[1]
-        assert err < base  # modes were dropped: refitting always helps a little
-        if order < 10:  # a significant mode was dropped: it helps a lot
-            assert err < 0.85 * base
+        err = np.sum((y - simulate(new, u)) ** 2)
+        assert err < base  # modes were dropped: refitting always helps
+        if order < 10:  # a significant mode was dropped: it helps a lot, in eq (40) too
+            assert prediction_error(y, simulate(new, u))[1] < 0.85 * base_ratio
         a, b, c, d = new.to_real()  # a real model
         assert np.allclose(simulate((a, b, c, d), u), simulate(new, u), atol=1e-9)
 
