@@ -34,6 +34,16 @@ def _positive(text: str) -> float:
     return v
 
 
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"'{text}' must be zero or a positive whole number")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="rig", description="Drive the flexible-manipulator rig at 300 Hz, record "
                                         "to MCAP, replay and inspect recordings.")
@@ -51,7 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="recording to write (default: recordings/<time>-<mode>.mcap)")
     common.add_argument("--inject", action="append", default=[], metavar="KIND@SECONDS",
                         help="inject a simulator fault: read-error, stuck-angle, sensor-dropout, "
-                             "late-ticks, saturate, can-frame-loss (repeatable)")
+                             "late-ticks, saturate (sim); can-frame-loss, can-heartbeat-loss "
+                             "(can) (repeatable)")
     common.add_argument("--rate", type=_positive, default=None,
                         help="loop rate in Hz (default: the config's, 300)")
     common.add_argument("--quiet", action="store_true", help="no progress output")
@@ -64,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
                              "chirp"])
     ol.add_argument("--level", type=_positive, required=True, help="signal level, volts")
     ol.add_argument("--duration", type=_positive, required=True, help="seconds")
-    ol.add_argument("--seed", type=int, default=0, help="signal seed (default 0)")
+    ol.add_argument("--seed", type=_seed, default=0, help="signal seed (default 0)")
     ol.add_argument("--period", type=_positive, default=None,
                     help="square: pulse length; periodic-random: period; prbs: bit time (s)")
     cl = rsub.add_parser("closed-loop", parents=[common],
@@ -73,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     cl.add_argument("--reference", type=_positive, default=3.0,
                     help="reference magnitude, volts on the potentiometer (default 3)")
     cl.add_argument("--duration", type=_positive, required=True, help="seconds")
-    cl.add_argument("--seed", type=int, default=None, help="simulator seed")
+    cl.add_argument("--seed", type=_seed, default=None, help="simulator seed")
 
     rp = sub.add_parser("replay", parents=[common], help="replay a recording through the loop")
     rp.add_argument("file", type=Path)
@@ -119,6 +130,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("rig: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader of our output went away (rig info ... | head): not an error of ours;
+        # point stdout at /dev/null so the interpreter's final flush stays quiet
+        _silence_stdout()
+        return 0
     except Exception as exc:  # noqa: BLE001 - the CLI must never print a traceback
         if os.environ.get("FLEXRIG_DEBUG"):
             raise
@@ -132,13 +148,28 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
 
 
+def _silence_stdout() -> None:
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):
+        pass
+
+
 def _dispatch(args: argparse.Namespace) -> int:
     from rig import commands
+    from rig.loop import StopFlag, stop_on_signals
 
-    if args.command == "run":
-        return commands.cmd_run(args)
-    if args.command == "replay":
-        return commands.cmd_replay(args)
+    if args.command in ("run", "replay"):
+        # signals stop the run from the moment the command starts (loading a recording,
+        # opening the backend) to the moment it returns; execute() routes them to the
+        # same flag while the backend and the recording are open
+        stop = StopFlag()
+        with stop_on_signals(stop):
+            if args.command == "run":
+                return commands.cmd_run(args, stop=stop)
+            return commands.cmd_replay(args, stop=stop)
     if args.command == "info":
         return commands.cmd_info(args)
     if args.command == "recover":

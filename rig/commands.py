@@ -4,14 +4,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
+
+import numpy as np
 
 from rig import registry
 from rig.closed_loop import ClosedLoop, CommandSequence, OpenLoop
 from rig.config import RigConfig, load_config, parse_config
-from rig.errors import ConfigError
+from rig.errors import ConfigError, RecordingError
 from rig.faults import parse_inject
+from rig.loop import StopFlag
 from rig.runner import Experiment, RunOutcome, default_out, execute
 from rig.signals import Excitation, SignalSpec
 
@@ -77,14 +81,49 @@ def _report(outcome: RunOutcome) -> int:
     return 0
 
 
-def cmd_run(args: argparse.Namespace) -> int:
+#: the signals that take --period, and what it means for each
+PERIOD_SIGNALS = {"square": "pulse length", "periodic-random": "period", "prbs": "bit time"}
+
+
+def _check_run(args: argparse.Namespace, backend: str, config: RigConfig, rate: float) -> None:
+    """Refuse a run that cannot be what was asked for, before any backend is opened."""
+    if backend == "replay":
+        raise ConfigError("rig run cannot use the replay backend; to replay a recording use "
+                          "rig replay FILE.mcap")
+    ticks = int(round(args.duration * rate))
+    if ticks < 1:
+        raise ConfigError(f"a run of {args.duration:g} s at {rate:g} Hz is shorter than one tick; "
+                          f"ask for at least {1 / rate:.4g} s")
+    period = getattr(args, "period", None)
+    if period is not None:
+        signal = args.signal
+        if signal not in PERIOD_SIGNALS:
+            raise ConfigError(f"--period applies to the {', '.join(PERIOD_SIGNALS)} signals, "
+                              f"not to {signal}")
+        if not 1 / rate <= period <= args.duration:
+            raise ConfigError(f"--period {period:g} s (the {signal} signal's "
+                              f"{PERIOD_SIGNALS[signal]}) must lie between one tick "
+                              f"({1 / rate:.4g} s) and the run's {args.duration:g} s")
+
+
+def _check_faults(faults: tuple, duration_s: float) -> None:
+    for f in faults:
+        if f.at_s >= duration_s:
+            raise ConfigError(f"the fault {f.kind}@{f.at_s:g} would begin after the "
+                              f"{duration_s:g} s run has ended")
+
+
+def cmd_run(args: argparse.Namespace, stop: StopFlag | None = None) -> int:
     backend, config = resolve(args.backend, args.config)
     out_range = 10.0
+    rate = float(args.rate or config.loop.rate_hz)
+    _check_run(args, backend, config, rate)
     if args.mode == "open-loop":
         if args.level > out_range:
-            raise ConfigError(f"level {args.level:g} V is beyond the +-{out_range:g} V output range")
+            raise ConfigError(f"level {args.level:g} V is beyond the +-{out_range:g} V output "
+                              f"range")
         spec = SignalSpec(args.signal, args.level, seed=args.seed,
-                          rate_hz=args.rate or config.loop.rate_hz, period_s=args.period,
+                          rate_hz=rate, period_s=args.period,
                           duration_s=args.duration)
         controller = OpenLoop(Excitation(spec))
         describe = {"signal": args.signal, "level_v": f"{args.level:g}", "seed": str(args.seed)}
@@ -95,6 +134,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         if args.reference > out_range:
             raise ConfigError(f"reference {args.reference:g} V is beyond the +-{out_range:g} V "
                               f"range of the potentiometer input")
+        if args.reference >= config.hub_angle_limit_v:
+            raise ConfigError(f"reference {args.reference:g} V is at or beyond the hub-angle soft "
+                              f"limit of +-{config.hub_angle_limit_v:.3f} V "
+                              f"(+-{config.limits.hub_angle_limit_deg:g} degrees), so the run "
+                              f"would trip the safety layer")
         controller = ClosedLoop(args.gain, args.reference)
         describe = {"gain": f"{args.gain:g}", "reference_v": f"{args.reference:g}"}
         sim_seed = args.seed
@@ -102,6 +146,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             describe["seed"] = str(args.seed)
     opts = _options(args, backend, sim_seed)
     if opts.get("faults"):
+        _check_faults(opts["faults"], args.duration)
         describe["faults"] = ",".join(f"{f.kind}@{f.at_s:g}" for f in opts["faults"])
     if "seed" in opts:
         describe["sim_seed"] = str(opts["seed"])
@@ -109,20 +154,47 @@ def cmd_run(args: argparse.Namespace) -> int:
                      duration_s=args.duration, out=args.out or default_out(args.mode),
                      realtime=args.realtime, describe=describe, backend_options=opts,
                      rate_hz=args.rate)
-    return _report(execute(exp, progress=_progress(args)))
+    return _report(execute(exp, progress=_progress(args), stop=stop))
 
 
-def cmd_replay(args: argparse.Namespace) -> int:
+def _command_by_tick(rec) -> np.ndarray:
+    """The recorded command indexed by tick; a missed tick holds the command before it
+    (what the rig's zero-order hold applied), ticks before the first recorded one are 0 V."""
+    ticks = rec.tick.astype(np.int64)
+    commands = np.zeros(int(ticks[-1]) + 1)
+    commands[ticks] = rec.command_v
+    if ticks.size != commands.size:
+        held = np.zeros(commands.size, dtype=np.int64)
+        held[ticks] = ticks
+        np.maximum.accumulate(held, out=held)
+        commands = commands[held]
+        commands[: int(ticks[0])] = 0.0
+    return commands
+
+
+def _refuse_non_finite(name: str, values: np.ndarray, rec, what: str) -> None:
+    bad = ~np.isfinite(values)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise RecordingError(f"{rec.path}: {name} is {values[k]!r} at t = {float(rec.t[k]):.3f} s "
+                             f"(tick {int(rec.tick[k])}), so the file cannot be {what}")
+
+
+def cmd_replay(args: argparse.Namespace, stop: StopFlag | None = None) -> int:
     from rig.recording import read_recording
 
     rec = read_recording(args.file)
+    if not rec.complete:
+        print(f"rig: warning: {args.file} is incomplete ({rec.lost_note}); replaying what was "
+              f"read", file=sys.stderr)
     meta = rec.metadata
     backend = args.backend or "replay"
     if args.config is not None:
         config = load_config(args.config)
     elif backend == "replay" and rec.attachments:
         name, text = next(iter(rec.attachments.items()))
-        config = parse_config(text.decode("utf-8"), source=f"{args.file}:{name}")
+        config = parse_config(text.decode("utf-8", errors="replace"),
+                              source=f"{args.file}:{name}")
     else:
         _, config = resolve(backend, None)
     source_mode = meta.get("mode", "open-loop")
@@ -131,24 +203,41 @@ def cmd_replay(args: argparse.Namespace) -> int:
         if key in meta:
             describe[key] = meta[key]
     if backend == "replay" and source_mode == "closed-loop":
-        controller = ClosedLoop(float(meta.get("gain", "nan")), float(meta.get("reference_v", 3)))
+        try:
+            gain, reference = float(meta.get("gain", "nan")), float(meta.get("reference_v", 3))
+        except ValueError:
+            raise RecordingError(f"{args.file}: its closed-loop gain or reference in the "
+                                 f"metadata is not a number") from None
+        if not (math.isfinite(gain) and gain > 0 and math.isfinite(reference)):
+            raise RecordingError(f"{args.file}: a closed-loop recording without a positive gain "
+                                 f"in its metadata cannot be replayed")
+        controller = ClosedLoop(gain, reference)
     else:
-        controller = CommandSequence(rec.command_v)
+        _refuse_non_finite("command_v", rec.command_v, rec, "replayed")
+        controller = CommandSequence(_command_by_tick(rec))
     if backend == "replay":
         describe["mode"] = "replay"
         opts = {"recording": rec, "source": str(args.file)}
         if args.inject:
             raise ConfigError("--inject needs a simulated backend (sim or can), not replay")
     else:
-        seed = int(meta["sim_seed"]) if meta.get("sim_seed", "").lstrip("-").isdigit() else None
+        seed = int(meta["sim_seed"]) if meta.get("sim_seed", "").isdigit() else None
         opts = _options(args, backend, seed)
-    rate = float(meta.get("sample_rate_hz", config.loop.rate_hz))
+    try:
+        rate = float(meta.get("sample_rate_hz", config.loop.rate_hz))
+    except ValueError:
+        rate = math.nan
+    if not (math.isfinite(rate) and 0 < rate <= 10_000):
+        raise RecordingError(f"{args.file}: its sample rate {meta.get('sample_rate_hz')!r} is not "
+                             f"a usable rate in Hz")
     n_ticks = int(rec.tick[-1]) + 1
+    if opts.get("faults"):
+        _check_faults(opts["faults"], n_ticks / rate)
     exp = Experiment(backend=backend, config=config, controller=controller,
                      duration_s=n_ticks / rate, out=args.out or default_out("replay"),
                      realtime=args.realtime, describe=describe, backend_options=opts,
                      rate_hz=rate)
-    return _report(execute(exp, progress=_progress(args)))
+    return _report(execute(exp, progress=_progress(args), stop=stop))
 
 
 def cmd_info(args: argparse.Namespace) -> int:

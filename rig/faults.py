@@ -9,7 +9,7 @@ from rig.errors import ConfigError
 
 #: fault kinds the simulated backends understand (sim and the simulated CAN nodes)
 KINDS = ("read-error", "stuck-angle", "sensor-dropout", "late-ticks", "saturate",
-         "can-frame-loss")
+         "can-frame-loss", "can-heartbeat-loss")
 
 
 @dataclass(frozen=True)

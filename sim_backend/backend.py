@@ -57,8 +57,8 @@ class SimBackend(Backend):
         self.params = params
         self.faults = tuple(as_fault(f) for f in faults)
         for f in self.faults:
-            if f.kind == "can-frame-loss":
-                raise ConfigError("can-frame-loss applies to the can backend, not to sim")
+            if f.kind.startswith("can-"):
+                raise ConfigError(f"{f.kind} applies to the can backend, not to sim")
         self.physics: RigPhysics | None = None
         self._rate = float(config.loop.rate_hz)
         self._tick = -1

@@ -9,7 +9,8 @@ Each fault is active from its onset time on (sample time ``tick / rate``):
 * ``late-ticks`` -- every tick is reported more than 1.5 periods late with one
   missed tick (the watchdog must trip);
 * ``saturate`` -- the base strain channel sits at the ADC's +10 V rail;
-* ``can-frame-loss`` -- applies to the CAN backend's simulated nodes only.
+* ``can-frame-loss`` -- the simulated CAN nodes stop sending their PDOs, and
+  ``can-heartbeat-loss`` their heartbeats: both apply to the CAN backend only.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from dataclasses import dataclass
 from rig.errors import ConfigError
 
 KINDS = ("read-error", "stuck-angle", "sensor-dropout", "late-ticks", "saturate",
-         "can-frame-loss")
+         "can-frame-loss", "can-heartbeat-loss")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,157 @@
+"""One contract, every backend: open, start, ticks, reads, writes, safe stop, close.
+
+Each harness makes an unopened backend and knows how to see the last command the
+(simulated or faked) device actually received, so "0 V on close" is checked on the
+device side, not only on the backend's own bookkeeping.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import warnings
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import pytest
+
+from rig.backend import CHANNELS, Backend
+from rig.config import load_config
+from rig.errors import BackendError
+
+
+@dataclass
+class Harness:
+    make: Callable[[], Backend]
+    #: the command (volts) the device side last received
+    device_output: Callable[[Backend], float]
+    hardware_clock: bool = False
+
+
+def _sim():
+    from sim_backend.backend import SimBackend
+    return SimBackend(load_config("sim"))
+
+
+def _replay():
+    from rig.replay_backend import ReplayBackend
+    return ReplayBackend(load_config("sim"), source="recordings/set1-open-loop-1.5V.mcap")
+
+
+def _can():
+    from fakes_can import make_can_sim_backend
+    b = make_can_sim_backend()
+    opener = b._open
+
+    def keep_nodes():  # the backend drops its simulated nodes on close; the test keeps them
+        opener()
+        b.contract_nodes = b._sim
+    b._open = keep_nodes
+    return b
+
+
+def _can_output(b) -> float:
+    """The drive's target torque (per mille of rated current) as the simulated node holds it."""
+    from drivers import can_protocol as p
+    return float(b.contract_nodes.drive.od[(p.TARGET_TORQUE, 0)])
+
+
+def _nidaqmx():
+    from fakes_daqmx import make_fake_nidaqmx_backend
+    return make_fake_nidaqmx_backend()
+
+
+HARNESSES = {
+    "sim": Harness(_sim, lambda b: b._held),
+    "replay": Harness(_replay, lambda b: b.writes[-1] if b.writes else 0.0),
+    "can": Harness(_can, _can_output),
+    "nidaqmx": Harness(_nidaqmx, lambda b: b.fake_board.writes[-1][2], hardware_clock=True),
+}
+
+
+@pytest.fixture(params=sorted(HARNESSES))
+def harness(request, monkeypatch):
+    monkeypatch.chdir(request.config.rootpath)
+    return HARNESSES[request.param]
+
+
+def test_lifecycle_ticks_reads_writes(harness):
+    with harness.make() as b:
+        caps = b.capabilities
+        assert caps.channels == CHANNELS
+        assert caps.hardware_clock is harness.hardware_clock
+        assert caps.output_range_v[0] < 0 < caps.output_range_v[1]
+        b.start(300.0)
+        ticks = []
+        for k in range(30):
+            info = b.wait_tick()
+            ticks.append(info.tick)
+            y = b.read()
+            assert y.shape == (4,) and np.all(np.isfinite(y))
+            b.write(0.5 if k < 29 else 1.0)
+        assert ticks == list(range(30))
+        assert harness.device_output(b) != 0.0
+        b.safe_stop()
+        assert harness.device_output(b) == 0.0
+
+
+def test_close_writes_zero_and_is_idempotent(harness):
+    b = harness.make()
+    b.open()
+    b.start(300.0)
+    for _ in range(5):
+        b.wait_tick()
+        b.read()
+        b.write(1.0)
+    b.close()
+    assert harness.device_output(b) == 0.0
+    b.close()
+    b.close()
+    assert not b.is_open
+    with pytest.raises(BackendError):
+        b.write(1.0)
+    with pytest.raises(BackendError):
+        b.wait_tick()
+    with pytest.raises(BackendError):
+        b.open()
+
+
+def test_context_manager_closes_on_exception(harness):
+    b = harness.make()
+    with pytest.raises(ZeroDivisionError):
+        with b:
+            b.start(300.0)
+            b.wait_tick()
+            b.write(1.0)
+            1 / 0
+    assert not b.is_open and harness.device_output(b) == 0.0
+
+
+def test_must_start_before_ticking(harness):
+    with harness.make() as b:
+        with pytest.raises(BackendError):
+            b.wait_tick()
+
+
+def test_unclosed_backend_warns(harness):
+    b = harness.make()
+    b.open()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        del b
+        gc.collect()
+    assert any(issubclass(w.category, ResourceWarning) for w in caught)
+
+
+def test_close_without_open_is_harmless(harness):
+    b = harness.make()
+    b.close()
+    assert not b.is_open
+
+
+def test_bad_rate_is_refused(harness):
+    with harness.make() as b:
+        with pytest.raises(BackendError):
+            b.start(-1.0)
+        assert math.isfinite(b.last_command_v)
