@@ -364,7 +364,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _sentence(text: str) -> str:
     text = " ".join(str(text).split()).rstrip(".")
-    return (text[:1].upper() + text[1:] + ".") if text else "Failed."
+    path_first = any(c in text.split(" ", 1)[0] for c in "./\\")  # never change a file's name
+    return ((text if path_first else text[:1].upper() + text[1:]) + ".") if text else "Failed."
 
 
 def main(argv: Sequence[str] | None = None) -> int:

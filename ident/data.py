@@ -1,10 +1,11 @@
-"""Loading identification data into arrays: recordings (``.mcap``) and ``.npz`` files.
+"""Loading identification data into arrays: recordings and anyone's data files.
 
 This is the one module of ``ident`` that touches the rig side: it reads a flexrig
-recording through :func:`rig.recording.read_recording` (imported only when a
-recording is opened). Everything else in ``ident`` works on the arrays returned
-here. An ``.npz`` file with arrays ``u`` (K, r) or (K,), ``y`` (K, m) and scalar
-``dt`` (optionally ``inputs`` and ``outputs`` name arrays) is accepted too.
+recording (``.mcap``) through :func:`rig.recording.read_recording` (imported only
+when a recording is opened). Other files - CSV or other text, ``.npz``, MATLAB
+``.mat`` - are read by :mod:`ident.formats`, and the inputs and outputs chosen
+among their signals by :mod:`ident.columns`. Everything else in ``ident`` works on
+the arrays returned here.
 
 A window is chosen in seconds: ``start`` from the first sample and ``duration``
 (the paper fits the first 5 s, K = 1500 at 300 Hz).
@@ -13,14 +14,21 @@ A window is chosen in seconds: ``start`` from the first sample and ``duration``
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .columns import select
 from .errors import DataError
-from .model import default_names
+from .formats import Table, read_table, time_rate
+from .model import RIG_INPUTS, RIG_OUTPUTS
+
+#: the channels of a flexrig recording (SPEC 7), in order
+RECORDING_CHANNELS = ("command_v", "reference_v", "hub_angle_v", "motor_speed_v",
+                      "base_strain_v", "mid_strain_v")
 
 
 @dataclass(frozen=True)
@@ -43,6 +51,15 @@ class Dataset:
     note : str
         Non-empty when the file was incomplete (what was lost).
     metadata : dict
+    kind : str
+        ``"recording"``, ``"text"``, ``"npz"`` or ``"mat"``.
+    columns : dict
+        The column selection (``{"inputs", "outputs", "time"}``) that reads the same
+        signals again.
+    rate_from : str
+        Where the sample rate came from (``"--rate"``, ``"the dt entry"``, ...).
+    guessed : bool
+        True when the inputs and outputs were defaulted for a file that names no roles.
     """
 
     u: np.ndarray
@@ -56,6 +73,10 @@ class Dataset:
     total_samples: int = 0
     note: str = ""
     metadata: dict[str, Any] = field(default_factory=dict)
+    kind: str = "npz"
+    columns: dict[str, Any] = field(default_factory=dict)
+    rate_from: str = ""
+    guessed: bool = False
 
     @property
     def samples(self) -> int:
@@ -67,39 +88,25 @@ class Dataset:
         """Sample times (s) from the file's first sample."""
         return self.start + np.arange(self.samples) * self.dt
 
+    @property
+    def is_rig(self) -> bool:
+        """True for rig data: a recording, or a file holding the rig's named signals."""
+        return self.kind == "recording" or (self.inputs == RIG_INPUTS
+                                            and self.outputs == RIG_OUTPUTS)
+
+    @property
+    def default_preset(self) -> str:
+        """``"paper"`` for rig data (section 6 preprocessing), ``"none"`` for other data."""
+        return "paper" if self.is_rig else "none"
+
     def source(self) -> dict[str, Any]:
-        """Provenance for a model file."""
+        """Provenance for a model file (what to read again to reproduce the data)."""
         return {"recording": self.path, "start": self.start, "duration": self.duration,
-                "samples": self.samples}
+                "samples": self.samples, "format": self.kind, "columns": dict(self.columns),
+                "rate_hz": 1.0 / self.dt}
 
 
-def _load_npz(path: str):
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            missing = [k for k in ("u", "y", "dt") if k not in npz.files]
-            if missing:
-                raise DataError(f"{path} lacks the array(s) {', '.join(missing)} (needs u, y, dt)")
-            u, y, dt = np.array(npz["u"]), np.array(npz["y"]), np.array(npz["dt"])
-            inputs = tuple(str(s) for s in npz["inputs"]) if "inputs" in npz.files else ()
-            outputs = tuple(str(s) for s in npz["outputs"]) if "outputs" in npz.files else ()
-    except DataError:
-        raise
-    except (OSError, ValueError, EOFError) as exc:
-        raise DataError(f"{path} is not a readable .npz file ({exc})") from None
-    if dt.size != 1 or not np.issubdtype(dt.dtype, np.number):
-        raise DataError(f"{path}: dt must be one number")
-    u = u[:, None] if u.ndim == 1 else u
-    y = y[:, None] if y.ndim == 1 else y
-    if u.ndim != 2 or y.ndim != 2 or u.shape[0] != y.shape[0]:
-        raise DataError(f"{path}: u {u.shape} and y {y.shape} must be (K, r) and (K, m)")
-    try:
-        u, y = u.astype(float), y.astype(float)
-    except (TypeError, ValueError):
-        raise DataError(f"{path}: u and y must be numeric") from None
-    return u, y, float(dt.ravel()[0]), inputs, outputs, "", {}
-
-
-def _load_recording(path: str):
+def _recording_table(path: str) -> tuple[Table, str, dict]:
     try:
         from rig.errors import RecordingError
         from rig.recording import read_recording
@@ -110,25 +117,60 @@ def _load_recording(path: str):
         rec = read_recording(path)
     except RecordingError as exc:
         raise DataError(str(exc).rstrip(".")) from None
-    u = np.asarray(rec.inputs, dtype=float).reshape(-1, 1)
-    y = np.asarray(rec.outputs, dtype=float)
-    ins, outs = default_names(1, 4)
-    return (u, y, 1.0 / float(rec.sample_rate_hz), ins, outs,
-            "" if rec.complete else rec.lost_note, dict(rec.metadata))
+    signals = {"t": np.asarray(rec.t, dtype=float)}
+    signals.update({name: np.asarray(getattr(rec, name), dtype=float)
+                    for name in RECORDING_CHANNELS})
+    rate = float(rec.sample_rate_hz)
+    table = Table(path, "recording", signals, rate, "the recording's sample_rate_hz", "t")
+    return table, "" if rec.complete else rec.lost_note, dict(rec.metadata)
+
+
+def _rate(table: Table, rate: float | None, fallback_rate: float | None) -> tuple[float, str]:
+    """Sample rate: ``--rate``, the file's entry, its time column, or the fallback."""
+    if rate is not None:
+        rate = float(rate)
+        if not (np.isfinite(rate) and rate > 0):
+            raise DataError(f"--rate must be a positive number of Hz, got {rate:g}")
+        return rate, "--rate"
+    if table.rate_hz is not None:
+        return table.rate_hz, table.rate_from
+    if table.time is not None:
+        return time_rate(table.signals[table.time], table.path, table.time), \
+            f"the time column {table.time}"
+    if fallback_rate is not None:
+        return float(fallback_rate), "the model"
+    raise DataError(f"{table.path} states no sample rate (no dt or rate entry and no time "
+                    "column); give it with --rate HZ")
 
 
 def load_data(path: str | os.PathLike, start: float | None = None,
-              duration: float | None = None) -> Dataset:
-    """Read a recording or ``.npz`` file and cut the window ``[start, start + duration)``.
+              duration: float | None = None, *,
+              inputs: str | Sequence[str] | None = None,
+              outputs: str | Sequence[str] | None = None,
+              time: str | None = None,
+              rate: float | None = None,
+              fallback_rate: float | None = None) -> Dataset:
+    """Read a recording or data file and cut the window ``[start, start + duration)``.
 
     Parameters
     ----------
     path : str or path-like
-        ``.mcap`` (a flexrig recording) or ``.npz`` (arrays ``u``, ``y``, ``dt``).
+        ``.mcap`` (a flexrig recording), ``.csv``/``.txt``/``.dat``/``.tsv`` (text
+        columns, with or without a header), ``.npz`` or ``.mat``.
     start : float, optional
         Seconds from the first sample (0 by default).
     duration : float, optional
         Seconds; to the end of the file by default.
+    inputs, outputs : str or sequence of str, optional
+        Column lists (``"u1,u2"``, ``"0"``, ``"y[1]"``; see :mod:`ident.columns`);
+        defaults: ``u`` and ``y`` if the file has them, a text file's first column
+        as input and the rest as outputs, a recording's command and four sensors.
+    time : str, optional
+        The time column (names ``t``, ``time``, ``time_s``, ... are found by themselves).
+    rate : float, optional
+        Sample rate in Hz; overrides whatever the file states.
+    fallback_rate : float, optional
+        Used when neither ``rate`` nor the file gives one (a model's rate).
 
     Returns
     -------
@@ -137,38 +179,56 @@ def load_data(path: str | os.PathLike, start: float | None = None,
     Raises
     ------
     DataError
-        Missing or unreadable file, unknown type, a window outside the data, or
-        non-finite samples in the window.
+        Missing or unreadable file, unknown type, unknown columns, mismatched
+        lengths, no sample rate, a window outside the data, or non-finite samples.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> f = pathlib.Path(tempfile.mkdtemp()) / "two.txt"
+    >>> _ = f.write_text("".join(f"{k % 3} {k % 2}\\n" for k in range(50)))
+    >>> d = load_data(f, rate=10.0)
+    >>> d.u.shape, d.y.shape, d.dt, d.inputs, d.outputs
+    ((50, 1), (50, 1), 0.1, ('col0',), ('col1',))
     """
     path = os.fspath(path)
     if not Path(path).exists():
         raise DataError(f"data file {path} does not exist")
     if Path(path).is_dir():
         raise DataError(f"{path} is a directory, not a data file")
-    suffix = Path(path).suffix.lower()
-    if suffix == ".npz":
-        u, y, dt, inputs, outputs, note, meta = _load_npz(path)
-    elif suffix == ".mcap":
-        u, y, dt, inputs, outputs, note, meta = _load_recording(path)
+    note, meta = "", {}
+    if Path(path).suffix.lower() == ".mcap":
+        table, note, meta = _recording_table(path)
     else:
-        raise DataError(f"{path}: unknown data file type {suffix or '(none)'}; use .mcap or .npz")
-    if not (np.isfinite(dt) and dt > 0):
-        raise DataError(f"{path}: the sample period must be positive, got {dt}")
-    ins, outs = default_names(u.shape[1], y.shape[1])
-    inputs, outputs = inputs or ins, outputs or outs
-    if len(inputs) != u.shape[1] or len(outputs) != y.shape[1]:
-        raise DataError(f"{path}: the signal names do not match the arrays' widths")
+        table = read_table(path)
+    if time is not None:
+        time = _time_column(table, str(time))
+        table = Table(table.path, table.kind, table.signals, table.rate_hz, table.rate_from,
+                      time, table.numbered, table.labels)
+    sel = select(table, inputs, outputs)
+    hz, rate_from = _rate(table, rate, fallback_rate)
+    dt = 1.0 / hz
+    u, y = sel.u, sel.y
     total = u.shape[0]
     i0, count = window(total, dt, start, duration, path)
     u, y = u[i0:i0 + count], y[i0:i0 + count]
-    for name, x, names in (("input", u, inputs), ("output", y, outputs)):
+    for name, x, names in (("input", u, sel.inputs), ("output", y, sel.outputs)):
         bad = ~np.isfinite(x)
         if bad.any():
             k, ch = np.argwhere(bad)[0]
             raise DataError(f"{path}: {name} {names[ch]} is NaN or infinite at "
                             f"t = {(i0 + k) * dt:.4f} s")
-    return Dataset(u, y, dt, tuple(inputs), tuple(outputs), path, i0 * dt, count * dt, total,
-                   note, meta)
+    return Dataset(u, y, dt, sel.inputs, sel.outputs, path, i0 * dt, count * dt, total,
+                   note, meta, table.kind, sel.columns, rate_from, sel.guessed)
+
+
+def _time_column(table: Table, token: str) -> str:
+    if token in table.signals and table.signals[token].ndim == 1:
+        return token
+    if table.numbered and token.isdigit() and int(token) < len(table.names):
+        return table.names[int(token)]
+    raise DataError(f"{table.path} has no column {token!r} for the time; its columns are "
+                    f"{', '.join(table.names)}")
 
 
 def window(total: int, dt: float, start: float | None, duration: float | None,

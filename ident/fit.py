@@ -188,7 +188,7 @@ def fit(
     inputs, outputs = _names(u, y, inputs, outputs)
     options = preprocess_options or PreprocessOptions.for_outputs(outputs)
     prep = preprocess(u, y, dt, options)
-    res = orse(u, prep.y, order, block_rows, dt=dt, estimate_d=estimate_d,
+    res = orse(prep.u, prep.y, order, block_rows, dt=dt, estimate_d=estimate_d,
                estimate_x0=estimate_x0)
     return _result(res, prep, dt, inputs, outputs, source, estimate_d, estimate_x0)
 
@@ -198,7 +198,7 @@ def sweep(
     y: np.ndarray,
     dt: float,
     orders: Sequence[int],
-    block_rows: int | None = None,
+    block_rows: int | str | None = None,
     *,
     preprocess_options: PreprocessOptions | None = None,
     inputs: Sequence[str] = (),
@@ -210,16 +210,31 @@ def sweep(
 ) -> list[FitResult]:
     """:func:`fit` at several orders (the paper's Tables 2-4), sharing the common work.
 
-    With one ``block_rows`` for all orders a single ``R`` and decomposition serve
-    them all; by default each order uses ``q = 5 n`` and only the preprocessing and
-    the pass over the data are shared. Each result equals the corresponding
-    :func:`fit` call. ``progress`` is called with each order when it is done.
+    Parameters
+    ----------
+    u, y, dt, preprocess_options, inputs, outputs, estimate_d, estimate_x0, source
+        As for :func:`fit`.
+    orders : sequence of int
+        Model orders.
+    block_rows : int or "5n", optional
+        By default one ``q = 5 max(orders)`` for every order, so a single ``R`` and
+        one decomposition serve them all (SPEC 12: the sweep costs about one fit at
+        the largest order). ``"5n"`` gives each order the paper's ``q = 5 n`` (as in
+        its Tables 2-4); an integer is used for every order.
+    progress : callable, optional
+        Called with each order when it is done.
+
+    Returns
+    -------
+    list of FitResult
+        One per order, each equal to :func:`fit` at that order and its ``block_rows``
+        (reported in each row).
     """
     u, y = as_signals(u, y)
     inputs, outputs = _names(u, y, inputs, outputs)
     options = preprocess_options or PreprocessOptions.for_outputs(outputs)
     prep = preprocess(u, y, dt, options)
-    results = orse_sweep(u, prep.y, orders, block_rows, dt=dt, estimate_d=estimate_d,
+    results = orse_sweep(prep.u, prep.y, orders, block_rows, dt=dt, estimate_d=estimate_d,
                          estimate_x0=estimate_x0, progress=progress)
     return [_result(res, prep, dt, inputs, outputs, source, estimate_d, estimate_x0)
             for res in results]

@@ -14,8 +14,9 @@ shift-invariance relation ``O_q[m:] = O_q[:-m] A_bar`` in least squares. ``B_bar
 (and optionally ``D`` and the initial state) then follow by linear least squares
 on the data, computed in modal co-ordinates (see :mod:`ident.update`).
 
-:func:`orse_sweep` fits several orders from one ``R`` and one decomposition when
-they share the block rows, and from shared lag sums otherwise.
+:func:`orse_sweep` fits several orders from one ``R`` and one decomposition (by
+default ``q = 5 max(n)`` for all of them), or with the paper's ``q = 5 n`` per
+order (``block_rows="5n"``) from shared lag sums.
 """
 
 from __future__ import annotations
@@ -78,6 +79,37 @@ class OrseResult:
 def default_block_rows(order: int) -> int:
     """The paper's block rows, ``q = 5 n`` (section 6)."""
     return 5 * int(order)
+
+
+#: ``block_rows`` value asking a sweep for the paper's ``q = 5 n`` at every order
+PER_ORDER = "5n"
+
+
+def sweep_block_rows(orders: Sequence[int], block_rows: int | str | None) -> list[int]:
+    """The block rows of each order of a sweep.
+
+    ``None`` (the default) shares ``q = 5 max(orders)`` among all orders, so one ``R``
+    and one decomposition serve them all; ``"5n"`` gives each order the paper's
+    ``q = 5 n``; an integer is used for every order.
+
+    Examples
+    --------
+    >>> sweep_block_rows([13, 20], None), sweep_block_rows([13, 20], "5n")
+    ([100, 100], [65, 100])
+    """
+    orders = [int(n) for n in orders]
+    if block_rows is None:
+        return [default_block_rows(max(orders))] * len(orders)
+    if isinstance(block_rows, str):
+        if block_rows.strip().lower() != PER_ORDER:
+            try:
+                block_rows = int(block_rows)
+            except ValueError:
+                raise OrderError(f"block rows must be a number or {PER_ORDER!r} (the paper's "
+                                 f"q = 5n per order), got {block_rows!r}") from None
+        else:
+            return [default_block_rows(n) for n in orders]
+    return [int(block_rows)] * len(orders)
 
 
 def min_samples(order: int, block_rows: int, n_inputs: int) -> int:
@@ -287,7 +319,7 @@ def orse_sweep(
     u: np.ndarray,
     y: np.ndarray,
     orders: Sequence[int],
-    block_rows: int | None = None,
+    block_rows: int | str | None = None,
     *,
     dt: float = 1.0,
     estimate_d: bool = False,
@@ -303,10 +335,11 @@ def orse_sweep(
         Input (K, r) and output (K, m).
     orders : sequence of int
         Model orders.
-    block_rows : int, optional
-        One ``q`` for every order: then one ``R`` and one decomposition serve all of
-        them (the cheap sweep). When omitted each order uses the paper's ``q = 5 n``;
-        the lag sums (the pass over the data) are still shared.
+    block_rows : int or "5n", optional
+        One ``q`` for every order, ``5 max(orders)`` by default: one ``R`` and one
+        decomposition serve all orders (the cheap sweep). ``"5n"`` gives each order
+        the paper's ``q = 5 n`` (a decomposition per order; the lag sums, the pass
+        over the data, are still shared).
     progress : callable, optional
         Called with each order once it is fitted (long records).
 
@@ -319,7 +352,7 @@ def orse_sweep(
     orders = [int(n) for n in orders]
     if not orders:
         raise OrderError("no model orders given")
-    qs = [default_block_rows(n) if block_rows is None else int(block_rows) for n in orders]
+    qs = sweep_block_rows(orders, block_rows)
     for n, q in zip(orders, qs, strict=True):
         check_order(n, q, y.shape[0], u.shape[1])
     lags = lag_sums(np.hstack([y, u]), max(qs))

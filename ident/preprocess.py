@@ -1,6 +1,11 @@
-"""Data preprocessing before ORSE (paper section 6), each step switchable.
+"""Data preprocessing before ORSE (paper section 6), each step switchable, and presets.
 
-In the paper's order:
+Presets (``ident --preprocess``): ``paper`` is every step below, the default for
+rig data; ``none`` is no step, the default for other data; ``detrend`` removes a
+least-squares straight line from every input and output (``mean`` removes only
+their means), the usual first step for data that do not start at rest.
+
+The paper's steps, in its order:
 
 1. **Low-pass**: a second-order Butterworth filter, cut-off 50 Hz, on the outputs.
    By default it runs forwards and backwards (zero phase, ``sosfiltfilt``): the
@@ -40,6 +45,11 @@ import scipy.signal
 
 from .errors import DataError
 
+#: the ``--preprocess`` presets
+PRESETS = ("paper", "none", "detrend", "mean")
+#: detrending choices: nothing, the mean, or a straight line (inputs and outputs alike)
+DETREND = ("none", "constant", "linear")
+
 
 @dataclass(frozen=True)
 class PreprocessOptions:
@@ -67,6 +77,11 @@ class PreprocessOptions:
         Scale every output to the input's peak magnitude.
     scales : tuple of float, optional
         Fixed scale factors (a fit's), used instead of computing them.
+    detrend : str
+        ``"none"``, ``"constant"`` (remove the means) or ``"linear"`` (remove a
+        least-squares line), applied to the inputs and the outputs before any other step.
+    preset : str
+        The preset these options came from (``"paper"``, ``"none"``, ...), for the record.
     """
 
     lowpass: bool = True
@@ -79,8 +94,12 @@ class PreprocessOptions:
     zero_initial: bool = True
     scale: bool = True
     scales: tuple[float, ...] | None = None
+    detrend: str = "none"
+    preset: str = "paper"
 
     def __post_init__(self) -> None:
+        if self.detrend not in DETREND:
+            raise DataError(f"detrend must be one of {', '.join(DETREND)}, got {self.detrend!r}")
         if self.mode not in ("zero-phase", "causal"):
             raise DataError(f"filter mode must be 'zero-phase' or 'causal', got {self.mode!r}")
         if self.lowpass and not (self.cutoff_hz > 0 and self.filter_order >= 1):
@@ -91,8 +110,35 @@ class PreprocessOptions:
 
     @classmethod
     def off(cls) -> PreprocessOptions:
-        """Every step disabled (``--no-preprocess``)."""
-        return cls(lowpass=False, bias=False, zero_mean=(), zero_initial=False, scale=False)
+        """Every step disabled (``--preprocess none``, ``--no-preprocess``)."""
+        return cls(lowpass=False, bias=False, zero_mean=(), zero_initial=False, scale=False,
+                   preset="none")
+
+    @classmethod
+    def preset_named(cls, name: str, outputs: Sequence[str] = (), **changes: Any
+                     ) -> PreprocessOptions:
+        """The options of a ``--preprocess`` preset.
+
+        Parameters
+        ----------
+        name : {"paper", "none", "detrend", "mean"}
+        outputs : sequence of str
+            Output names (``paper`` makes the ``*strain*`` outputs zero mean).
+        **changes
+            Settings of the paper's steps (``lowpass``, ``cutoff_hz``, ...) for ``paper``.
+
+        Examples
+        --------
+        >>> PreprocessOptions.preset_named("detrend").detrend
+        'linear'
+        """
+        if name not in PRESETS:
+            raise DataError(f"unknown preprocessing {name!r}; choose one of {', '.join(PRESETS)}")
+        if name == "paper":
+            return cls.for_outputs(outputs, **changes)
+        off = cls.off()
+        return dataclasses.replace(off, detrend={"none": "none", "detrend": "linear",
+                                                 "mean": "constant"}[name], preset=name)
 
     @classmethod
     def for_outputs(cls, outputs: Sequence[str], **changes: Any) -> PreprocessOptions:
@@ -103,7 +149,8 @@ class PreprocessOptions:
     @property
     def enabled(self) -> bool:
         """True when any step is on."""
-        return self.lowpass or self.bias or bool(self.zero_mean) or self.zero_initial or self.scale
+        return (self.lowpass or self.bias or bool(self.zero_mean) or self.zero_initial
+                or self.scale or self.detrend != "none")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready description (stored in a model file's ``source``)."""
@@ -115,6 +162,8 @@ class PreprocessOptions:
             "zero_initial": self.zero_initial,
             "scale": self.scale,
             "scales": None if self.scales is None else list(self.scales),
+            "detrend": self.detrend,
+            "preset": self.preset,
         }
 
     @classmethod
@@ -135,6 +184,8 @@ class PreprocessOptions:
                 zero_initial=bool(data.get("zero_initial", True)),
                 scale=bool(data.get("scale", True)),
                 scales=None if scales is None else tuple(float(s) for s in scales),
+                detrend=str(data.get("detrend", "none")),
+                preset=str(data.get("preset", "paper")),
             )
         except (AttributeError, TypeError, ValueError) as exc:
             raise DataError(f"the recorded preprocessing settings are malformed ({exc})") from None
@@ -154,12 +205,15 @@ class PreprocessResult:
         Total constant removed from each (filtered) output, in volts.
     options : PreprocessOptions
         The options, with ``scales`` filled in.
+    u : ndarray, shape (K, r)
+        The inputs as the model sees them (detrended if asked; otherwise as given).
     """
 
     y: np.ndarray
     scales: np.ndarray
     offsets: np.ndarray
     options: PreprocessOptions
+    u: np.ndarray | None = None
 
     @property
     def volts(self) -> np.ndarray:
@@ -211,6 +265,33 @@ def lowpass(y: np.ndarray, dt: float, cutoff_hz: float = 50.0, order: int = 2,
         raise DataError(f"{y.shape[0]} samples are too few for the zero-phase filter") from None
 
 
+def detrend(x: np.ndarray, kind: str = "linear") -> np.ndarray:
+    """Each column of ``x`` less its mean (``"constant"``) or least-squares line (``"linear"``).
+
+    Examples
+    --------
+    >>> detrend(np.c_[[1.0, 2.0, 3.0]]).round(12).ravel().tolist()
+    [0.0, 0.0, 0.0]
+    """
+    x = np.asarray(x, dtype=float)
+    if kind == "none":
+        return x.copy()
+    if kind == "constant":
+        return x - x.mean(axis=0)
+    if kind != "linear":
+        raise DataError(f"detrend must be one of {', '.join(DETREND)}, got {kind!r}")
+    k = np.linspace(-1.0, 1.0, x.shape[0])[:, None]  # centred: mean and slope decouple
+    slope = (k * (x - x.mean(axis=0))).sum(axis=0) / max(float((k * k).sum()), 1e-300)
+    return x - x.mean(axis=0) - k * slope
+
+
+def prepare_input(u: np.ndarray, options: PreprocessOptions) -> np.ndarray:
+    """The inputs as a model fitted with ``options`` saw them (detrended when asked)."""
+    u = np.asarray(u, dtype=float)
+    u = u[:, None] if u.ndim == 1 else u
+    return detrend(u, options.detrend) if options.detrend != "none" else u
+
+
 def rest_length(u: np.ndarray, limit: int) -> int:
     """Leading samples before the input first leaves zero (at most ``limit``, at least 1)."""
     moving = np.flatnonzero(np.any(u != 0, axis=1))
@@ -254,9 +335,13 @@ def preprocess(u: np.ndarray, y: np.ndarray, dt: float,
     bad = [i for i in options.zero_mean if not 0 <= i < m]
     if bad:
         raise DataError(f"zero-mean output index {bad[0]} is out of range for {m} outputs")
+    offsets = np.zeros(m)
+    if options.detrend != "none":
+        raw = y
+        u, y = prepare_input(u, options), detrend(y, options.detrend)
+        offsets += (raw - y).mean(axis=0)
     if options.lowpass:
         y = lowpass(y, dt, options.cutoff_hz, options.filter_order, options.mode)
-    offsets = np.zeros(m)
     if options.bias:
         bias = y[: rest_length(u, options.bias_samples)].mean(axis=0)
         y -= bias
@@ -289,4 +374,4 @@ def preprocess(u: np.ndarray, y: np.ndarray, dt: float,
         y *= scales
     options = dataclasses.replace(options, scales=tuple(float(s) for s in scales)
                                   if options.scale else None)
-    return PreprocessResult(y, scales, offsets, options)
+    return PreprocessResult(y, scales, offsets, options, u)

@@ -267,6 +267,46 @@ def solve_input_matrix(
     return InputFit(b, d, eta0, y_hat)
 
 
+def solve_initial_state(modal: ModalForm, u: np.ndarray, y: np.ndarray) -> tuple[np.ndarray,
+                                                                                 np.ndarray]:
+    """Least-squares initial modal state for a fixed model (its B, C and D kept).
+
+    The model's output from rest is subtracted and the remainder fitted by the free
+    responses ``C_hat_i lambda_i^k eta_i(0)``, in real parameters (a pair's initial
+    state as real and imaginary parts), so the state stays that of a real model.
+
+    Parameters
+    ----------
+    modal : ModalForm
+    u : ndarray, shape (K, r)
+    y : ndarray, shape (K, m)
+
+    Returns
+    -------
+    eta0 : ndarray, shape (n,), complex
+        Conjugate entries for pairs; zero for modes growing too fast to fit.
+    y_hat : ndarray, shape (K, m)
+        The model's output from ``eta0``.
+    """
+    from .simulate import simulate_modal
+
+    u, y = _check(u, y, modal)
+    forced = simulate_modal(modal, u)
+    keep = [mode for mode in modal.modes if not negligible(mode.lam, u.shape[0])]
+    design = _Design(modal.m, sum(mode.size for mode in keep), u.shape[0])
+    index = {}
+    for mode in keep:
+        i = mode.index[0]
+        add = design.pair if mode.is_pair else design.real
+        index[mode.label] = add(free_response(modal.lam[i], u.shape[0]), modal.C[:, i])
+    theta, free = design.solve(y - forced)
+    eta0 = np.zeros(modal.n, complex)
+    for mode in keep:
+        j = index[mode.label]
+        _put(eta0, mode, complex(theta[j], theta[j + 1]) if mode.is_pair else complex(theta[j]))
+    return eta0, forced + free
+
+
 def _put(vec: np.ndarray, mode, value: complex) -> None:
     vec[mode.index[0]] = value
     if mode.is_pair:

@@ -8,6 +8,9 @@
   and the part beyond the fit.
 * **Data matching**: drive the model with another recording's input and compare
   with that recording's outputs; that is :func:`validate` on the other data.
+* A model validated on data that do not start at rest may have its initial state
+  estimated by least squares first (:func:`estimate_x0`, ``--x0 estimate``): the
+  usual practice of system-identification tools when comparing simulated outputs.
 * :func:`frequency_response` gives ``C (zI - A)^-1 B + D`` on the unit circle per
   output and input (the paper's Figure 12).
 """
@@ -18,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import DataError
-from .modal import ModalForm
+from .errors import DataError, ModelFileError
+from .modal import ModalForm, modal_decomposition
 from .model import jsonable
 from .simulate import ModelLike, simulate
 
@@ -73,7 +76,17 @@ def prediction_error(y: np.ndarray, y_hat: np.ndarray) -> tuple[np.ndarray, floa
 
 
 def fit_percent(y: np.ndarray, y_hat: np.ndarray) -> np.ndarray:
-    """Normalised fit ``100 (1 - ||y_i - y_hat_i|| / ||y_i - mean(y_i)||)`` per output."""
+    """Normalised fit ``100 (1 - ||y_i - y_hat_i|| / ||y_i - mean(y_i)||)`` per output.
+
+    100 is a perfect fit, 0 is no better than the output's mean; NaN for a constant
+    output.
+
+    Examples
+    --------
+    >>> y = np.array([[0.0], [2.0], [4.0]])
+    >>> fit_percent(y, np.array([[0.0], [2.0], [3.0]])).round(4).tolist()
+    [64.6447]
+    """
     y, y_hat = _pair(y, y_hat)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         spread = np.linalg.norm(y - y.mean(axis=0), axis=0)
@@ -94,6 +107,8 @@ class Validation:
     fit_percent : ndarray, shape (m,)
     y_hat : ndarray, shape (K, m)
         The model's output.
+    x0 : ndarray or None
+        The initial state the simulation started from, when it was estimated.
     """
 
     samples: int
@@ -101,11 +116,13 @@ class Validation:
     delta_mean: float
     fit_percent: np.ndarray
     y_hat: np.ndarray
+    x0: np.ndarray | None = None
 
     def to_json(self) -> dict:
-        """``{"samples", "delta", "delta_mean"}`` as ``ident validate --json`` prints it."""
+        """``{"samples", "delta", "delta_mean", "fit_percent"}`` (``ident validate --json``)."""
         return jsonable({"samples": int(self.samples), "delta": [float(x) for x in self.delta],
-                         "delta_mean": float(self.delta_mean)})
+                         "delta_mean": float(self.delta_mean),
+                         "fit_percent": [float(x) for x in self.fit_percent]})
 
 
 def compare(y: np.ndarray, y_hat: np.ndarray) -> Validation:
@@ -115,9 +132,52 @@ def compare(y: np.ndarray, y_hat: np.ndarray) -> Validation:
     return Validation(y.shape[0], delta, mean, fit_percent(y, y_hat), y_hat)
 
 
+def _modal_of(model: ModelLike) -> tuple[ModalForm, np.ndarray | None]:
+    """The model's modal form and eigenvectors (None for a ModalForm: its own co-ordinates)."""
+    if isinstance(model, ModalForm):
+        return model, None
+    if isinstance(model, tuple):
+        a, b, c, d = (np.asarray(x, dtype=float) for x in model)
+        dt = 1.0
+    else:
+        a, b, c, d, dt = model.A, model.B, model.C, model.D, model.dt
+    return modal_decomposition(a, b, c, d, dt)
+
+
+def estimate_x0(model: ModelLike, u: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Least-squares initial state of ``model`` on data ``(u, y)`` (B, C and D kept).
+
+    Parameters
+    ----------
+    model : Model, ModalForm or (A, B, C, D)
+    u : ndarray, shape (K, r)
+    y : ndarray, shape (K, m)
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        In the model's own co-ordinates (modal, complex, for a ModalForm), so that
+        ``simulate(model, u, x0)`` is the best fit to ``y`` from any initial state.
+
+    Raises
+    ------
+    ModelFileError
+        When ``A`` is not diagonalisable.
+    """
+    from .update import solve_initial_state
+
+    try:
+        modal, psi = _modal_of(model)
+    except ModelFileError:
+        raise ModelFileError("the model's A has no modal form, so its initial state cannot be "
+                             "estimated") from None
+    eta0, _ = solve_initial_state(modal, u, y)
+    return eta0 if psi is None else np.real(psi @ eta0)
+
+
 def validate(model: ModelLike, u: np.ndarray, y: np.ndarray,
-             x0: np.ndarray | None = None) -> Validation:
-    """Simulate ``model`` with ``u`` and compare with ``y`` (eq 40).
+             x0: np.ndarray | str | None = None) -> Validation:
+    """Simulate ``model`` with ``u`` and compare with ``y`` (eq 40, and the fit percent).
 
     With another recording's data this is the paper's data-matching validation.
 
@@ -127,10 +187,29 @@ def validate(model: ModelLike, u: np.ndarray, y: np.ndarray,
     u : ndarray, shape (K, r)
     y : ndarray, shape (K, m)
         In the model's output units.
-    x0 : ndarray, optional
-        Initial state (zero: the model starts at rest).
+    x0 : ndarray, "estimate", "zero" or None
+        Initial state: zero (the model starts at rest, the default), the given state,
+        or ``"estimate"``: the least-squares one (:func:`estimate_x0`).
+
+    Examples
+    --------
+    >>> a, b, c, d = np.array([[0.5]]), np.array([[1.0]]), np.array([[1.0]]), np.zeros((1, 1))
+    >>> u = np.ones((20, 1))
+    >>> y = simulate((a, b, c, d), u, np.array([3.0]))
+    >>> round(validate((a, b, c, d), u, y).delta_mean, 3) > 0.1
+    True
+    >>> round(validate((a, b, c, d), u, y, x0="estimate").delta_mean, 9)
+    0.0
     """
-    return compare(y, simulate(model, u, x0))
+    if isinstance(x0, str):
+        if x0 not in ("zero", "estimate"):
+            raise ValueError(f"x0 must be 'zero', 'estimate' or a state, got {x0!r}")
+        x0 = estimate_x0(model, u, y) if x0 == "estimate" else None
+    result = compare(y, simulate(model, u, x0))
+    if x0 is None:
+        return result
+    return Validation(result.samples, result.delta, result.delta_mean, result.fit_percent,
+                      result.y_hat, np.asarray(x0))
 
 
 @dataclass(frozen=True)

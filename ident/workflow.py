@@ -10,22 +10,30 @@ resulting models are stored in volts again.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from .auto import AutoOptions, Reason, auto_select
 from .errors import DataError, LabelError
 from .modal import ModalForm, modal_form
 from .model import Model, jsonable, model_from_modal
-from .orse import as_signals
-from .preprocess import PreprocessOptions, PreprocessResult, preprocess
+from .orse import as_signals, default_block_rows
+from .preprocess import PreprocessOptions, PreprocessResult, prepare_input, preprocess
 from .ranking import hankel_singular_values, mrm, msv, ranks
 from .reduce import reduce_modes, select_by_rank
+from .stabilization import StabilizationDiagram
 from .stabilize import stabilize as stabilize_modal
-from .update import update_b, update_c
+from .update import solve_input_matrix, update_c
 from .validate import Validation, validate
+
+#: how ``reduce_model`` may choose modes (besides a list of labels)
+RANKINGS = ("mrm", "msv", "auto")
+#: initial-state choices of the validations and the B update
+X0_CHOICES = ("zero", "estimate")
 
 
 def recorded_options(model: Model) -> PreprocessOptions:
@@ -87,15 +95,24 @@ class ModeTable:
         return jsonable({"modes": rows})
 
 
-def mode_table(model: Model, u: np.ndarray, *, stabilize: bool = False) -> ModeTable:
+def mode_table(model: Model, u: np.ndarray, *, stabilize: bool = False,
+               options: PreprocessOptions | None = None,
+               y: np.ndarray | None = None) -> ModeTable:
     """Rank the model's modes by MRM (26) and MSV (22) for input ``u`` (K, r).
 
     Rankings use the fit's scale factors recorded in the model (none recorded: volts).
+    ``options`` overrides the recorded preprocessing; when it computes new scale
+    factors, the outputs ``y`` they come from are needed too.
     """
-    u = np.asarray(u, dtype=float)
-    u = u[:, None] if u.ndim == 1 else u
+    if options is None:
+        options = recorded_options(model)
+    elif options.scale and options.scales is None:
+        if y is None:
+            raise DataError("new scale factors need the outputs as well as the input")
+        options = prepare(model, u, y, options).options
+    u = prepare_input(u, options)
     modal = model_modal(model, stabilize)
-    scales = recorded_options(model).scales
+    scales = options.scales
     scaled = modal.scale_outputs(np.asarray(scales)) if scales else modal
     a, b = mrm(scaled, u), msv(scaled, u.shape[0])
     return ModeTable(modal, a, ranks(a), b, ranks(b), hankel_singular_values(scaled))
@@ -123,6 +140,10 @@ class Reduction:
         The preprocessed data the rows compare with (the fit's scaled units).
     scales : ndarray, shape (m,)
         The scale factors (divide ``y`` and the rows' ``y_hat`` by them for volts).
+    reasons : list of Reason
+        Why each mode of the original model was kept or dropped.
+    diagram : StabilizationDiagram or None
+        The stabilisation diagram ``by="auto"`` used.
     """
 
     kept: list[str]
@@ -133,14 +154,60 @@ class Reduction:
     modal: ModalForm
     y: np.ndarray
     scales: np.ndarray
+    reasons: list[Reason] = field(default_factory=list)
+    diagram: StabilizationDiagram | None = None
 
     def to_json(self) -> dict[str, Any]:
-        """The ``ident reduce --json`` object."""
+        """The ``ident reduce --json`` object (SPEC 10, plus ``fit_percent`` and ``reasons``)."""
         return jsonable({
             "kept": list(self.kept), "order": self.order, "update": self.update,
             "rows": [{"model": name, "order": order, "delta": [float(x) for x in v.delta],
-                      "delta_mean": float(v.delta_mean)} for name, order, v in self.rows],
+                      "delta_mean": float(v.delta_mean),
+                      "fit_percent": [float(x) for x in v.fit_percent]}
+                     for name, order, v in self.rows],
+            "reasons": [r.to_json() for r in self.reasons],
         })
+
+
+def _listed_reasons(modal: ModalForm, keep: Sequence[str], values: np.ndarray,
+                    why_kept: str, why_dropped: str) -> list[Reason]:
+    top = float(np.max(values)) if values.size and np.max(values) > 0 else 1.0
+    out = []
+    for mode, value in zip(modal.modes, values, strict=True):
+        kept = mode.label in keep
+        size = f"MRM {value:.4g} is {100 * value / top:.3g}% of the largest"
+        out.append(Reason(mode.label, kept, mode.freq_hz, mode.zeta, None, float(value),
+                          float(value) / top, f"{why_kept if kept else why_dropped}; {size}"))
+    return out
+
+
+def _rank_reasons(modal: ModalForm, keep: Sequence[str], by: str, scores: np.ndarray,
+                  mrm_values: np.ndarray, order: int) -> list[Reason]:
+    rank = ranks(scores)
+    top = float(np.max(mrm_values)) if mrm_values.size and np.max(mrm_values) > 0 else 1.0
+    out = []
+    for i, mode in enumerate(modal.modes):
+        kept = mode.label in keep
+        how = f"rank {rank[i]} by {by.upper()} ({scores[i]:.4g})"
+        why = f"kept: {how}, within order {order}" if kept else \
+            f"dropped: {how}, no room left in order {order}"
+        out.append(Reason(mode.label, kept, mode.freq_hz, mode.zeta, None, float(mrm_values[i]),
+                          float(mrm_values[i]) / top, why))
+    return out
+
+
+def _check_x0(x0: str) -> str:
+    if x0 not in X0_CHOICES:
+        raise ValueError(f"x0 must be 'zero' or 'estimate', got {x0!r}")
+    return x0
+
+
+def _update(final: ModalForm, u: np.ndarray, y: np.ndarray, update: str, x0: str) -> ModalForm:
+    """The B (30-38, jointly with the initial state if asked) or C (39) update."""
+    if update == "B":
+        fit = solve_input_matrix(final, u, y, estimate_x0=x0 == "estimate")
+        return dataclasses.replace(final, B=fit.B)
+    return update_c(final, u, y)
 
 
 def reduce_model(
@@ -154,6 +221,8 @@ def reduce_model(
     update: str = "B",
     stabilize: bool = False,
     options: PreprocessOptions | None = None,
+    auto: AutoOptions | None = None,
+    x0: str = "zero",
 ) -> Reduction:
     """Reduce a model in modal co-ordinates and update it (section 5), on data ``(u, y)``.
 
@@ -164,8 +233,10 @@ def reduce_model(
         Identification data (raw volts); preprocessed as the model's fit recorded.
     keep : sequence of str, optional
         Labels to keep; or
-    by : {"mrm", "msv"}, optional
-        rank the modes and keep the top ones up to ``order`` states.
+    by : {"mrm", "msv", "auto"}, optional
+        rank the modes and keep the top ones up to ``order`` states, or (``"auto"``)
+        keep the modes that are stable across orders of a stabilisation diagram of
+        the same data and significant by MRM (:mod:`ident.auto`; no ``order``).
     update : {"B", "C", "none"}
         Recompute the reduced input matrix (30-38), output matrix (39), or neither.
     stabilize : bool
@@ -173,54 +244,84 @@ def reduce_model(
         eigenvalue to 1 before Table 5).
     options : PreprocessOptions, optional
         Override the recorded preprocessing.
+    auto : AutoOptions, optional
+        Settings of ``by="auto"``.
+    x0 : {"zero", "estimate"}
+        Initial state of the compared simulations: at rest (the paper's), or the
+        least-squares one (then the B update estimates it jointly with B).
 
     Returns
     -------
     Reduction
+        With a reason for every mode of the original model.
     """
     if (keep is None) == (by is None):
-        raise LabelError("give either the labels to keep or a ranking (mrm or msv) and an order")
+        raise LabelError("give either the labels to keep, a ranking (mrm or msv) and an order, "
+                         "or auto")
     if update not in ("B", "C", "none"):
         raise ValueError(f"update must be 'B', 'C' or 'none', got {update!r}")
+    _check_x0(x0)
     prep = prepare(model, u, y, options)
-    u = np.asarray(u, dtype=float)
-    u = u[:, None] if u.ndim == 1 else u
+    u = prep.u
     scales = prep.scales
     original = model_modal(model)
-    rows = [("original", model.n, validate(original.scale_outputs(scales), u, prep.y))]
+    rows = [("original", model.n, validate(original.scale_outputs(scales), u, prep.y, x0))]
     scaled = model_modal(model, stabilize).scale_outputs(scales)
-    if keep is None:
+    values = mrm(scaled, u)
+    diagram = None
+    if keep is not None:
+        keep = list(keep)
+        reduce_modes(scaled, keep)  # unknown labels fail here, before the reasons
+        reasons = _listed_reasons(scaled, keep, values, "kept: listed", "dropped: not listed")
+    elif by == "auto":
+        q = int(model.source.get("block_rows") or default_block_rows(model.n))
+        chosen = auto_select(original, values, u, prep.y, q, options=auto)
+        keep, reasons, diagram = chosen.kept, chosen.reasons, chosen.diagram
+    else:
         if by not in ("mrm", "msv"):
-            raise ValueError(f"rank by 'mrm' or 'msv', got {by!r}")
+            raise ValueError(f"rank by one of {', '.join(RANKINGS)}, got {by!r}")
         if order is None:
             raise ValueError("ranking needs a target order")
-        values = mrm(scaled, u) if by == "mrm" else msv(scaled, u.shape[0])
-        keep = select_by_rank(scaled, values, order)
+        scores = values if by == "mrm" else msv(scaled, u.shape[0])
+        keep = select_by_rank(scaled, scores, order)
+        reasons = _rank_reasons(scaled, keep, by, scores, values, order)
     reduced = reduce_modes(scaled, list(keep))
-    rows.append(("reduced", reduced.n, validate(reduced, u, prep.y)))
+    rows.append(("reduced", reduced.n, validate(reduced, u, prep.y, x0)))
     final = reduced
     if update != "none":
-        final = (update_b if update == "B" else update_c)(reduced, u, prep.y)
-        rows.append(("updated", final.n, validate(final, u, prep.y)))
+        final = _update(reduced, u, prep.y, update, x0)
+        rows.append(("updated", final.n, validate(final, u, prep.y, x0)))
     volts = final.scale_outputs(1.0 / scales)
     source = dict(model.source)
     source.pop("x0", None)  # the parent's initial state has the parent's order
     source.update({
         "parent_order": model.n, "kept": list(keep), "update": update, "stabilized": stabilize,
-        "order": final.n, "ranking": by,
+        "order": final.n, "ranking": by, "estimate_x0": x0 == "estimate",
     })
     reduced_model = model_from_modal(volts, model.inputs, model.outputs, source)
-    return Reduction(list(keep), final.n, update, rows, reduced_model, volts, prep.y, scales)
+    return Reduction(list(keep), final.n, update, rows, reduced_model, volts, prep.y, scales,
+                     reasons, diagram)
 
 
 def validate_model(model: Model, u: np.ndarray, y: np.ndarray, *,
-                   options: PreprocessOptions | None = None) -> tuple[Validation,
-                                                                      PreprocessResult]:
+                   options: PreprocessOptions | None = None,
+                   x0: str = "zero") -> tuple[Validation, PreprocessResult]:
     """Compare the model's simulation with data preprocessed as the fit recorded (eq 40).
 
-    Returns the validation (outputs in volts) and the preprocessed data.
+    Parameters
+    ----------
+    model : Model
+    u, y : ndarray
+        Raw data (volts).
+    options : PreprocessOptions, optional
+        Override the recorded preprocessing.
+    x0 : {"zero", "estimate"}
+        Start the simulation at rest, or from the least-squares initial state.
+
+    Returns
+    -------
+    Validation, PreprocessResult
+        The validation (outputs in volts; ratios, fit percent) and the preprocessed data.
     """
     prep = prepare(model, u, y, options)
-    u = np.asarray(u, dtype=float)
-    u = u[:, None] if u.ndim == 1 else u
-    return validate(model, u, prep.volts), prep
+    return validate(model, prep.u, prep.volts, _check_x0(x0)), prep

@@ -10,6 +10,7 @@ import argparse
 import json
 import math
 import os
+import signal
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -121,7 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return _dispatch(args)
+        return _dispatch(args, as_program=argv is None)
     except RigError as exc:
         if os.environ.get("FLEXRIG_DEBUG"):
             raise
@@ -157,19 +158,26 @@ def _silence_stdout() -> None:
         pass
 
 
-def _dispatch(args: argparse.Namespace) -> int:
+def _dispatch(args: argparse.Namespace, as_program: bool = False) -> int:
     from rig import commands
-    from rig.loop import StopFlag, stop_on_signals
+    from rig.loop import STOP_SIGNALS, StopFlag, stop_on_signals
 
     if args.command in ("run", "replay"):
         # signals stop the run from the moment the command starts (loading a recording,
         # opening the backend) to the moment it returns; execute() routes them to the
         # same flag while the backend and the recording are open
         stop = StopFlag()
-        with stop_on_signals(stop):
-            if args.command == "run":
-                return commands.cmd_run(args, stop=stop)
-            return commands.cmd_replay(args, stop=stop)
+        try:
+            with stop_on_signals(stop):
+                if args.command == "run":
+                    return commands.cmd_run(args, stop=stop)
+                return commands.cmd_replay(args, stop=stop)
+        finally:
+            if as_program and stop.signals:
+                # the user is pressing Ctrl-C: the file is closed, so let the process
+                # end quietly instead of dying in the interpreter's shutdown
+                for s in STOP_SIGNALS:
+                    signal.signal(s, signal.SIG_IGN)
     if args.command == "info":
         return commands.cmd_info(args)
     if args.command == "recover":

@@ -90,6 +90,8 @@ def _check_run(args: argparse.Namespace, backend: str, config: RigConfig, rate: 
     if backend == "replay":
         raise ConfigError("rig run cannot use the replay backend; to replay a recording use "
                           "rig replay FILE.mcap")
+    if not 0 < rate <= 10_000:
+        raise ConfigError(f"a loop rate of {rate:g} Hz is out of range (0, 10000]")
     ticks = int(round(args.duration * rate))
     if ticks < 1:
         raise ConfigError(f"a run of {args.duration:g} s at {rate:g} Hz is shorter than one tick; "
@@ -176,8 +178,9 @@ def _refuse_non_finite(name: str, values: np.ndarray, rec, what: str) -> None:
     bad = ~np.isfinite(values)
     if bad.any():
         k = int(np.argmax(bad))
-        raise RecordingError(f"{rec.path}: {name} is {values[k]!r} at t = {float(rec.t[k]):.3f} s "
-                             f"(tick {int(rec.tick[k])}), so the file cannot be {what}")
+        raise RecordingError(f"{rec.path}: {name} is {float(values[k])} at "
+                             f"t = {float(rec.t[k]):.3f} s (tick {int(rec.tick[k])}), so the file "
+                             f"cannot be {what}")
 
 
 def cmd_replay(args: argparse.Namespace, stop: StopFlag | None = None) -> int:

@@ -158,7 +158,16 @@ def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
     try:
         backend.start(rate_hz)
         while True:
-            info = wait()
+            try:
+                info = wait()
+            except BackendError as exc:
+                # the clock or the bus supervision failed (a CAN heartbeat or SYNC timeout):
+                # a trip like any other, so the samples so far are kept and 0 V written
+                tick = res.last_tick + 1
+                res.trip = Trip("timeout" if isinstance(exc, TimeoutError) else "backend-error",
+                                f"the {backend.name} backend failed at t = {tick / rate_hz:.3f} s "
+                                f"({exc})")
+                break
             t0 = time.perf_counter_ns()
             tick = info.tick
             if tick >= n_ticks:
@@ -188,7 +197,12 @@ def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
                     trip = trip or Trip("bad-command", event)
             if trip is not None:
                 cmd = 0.0
-            write(cmd)
+            try:
+                write(cmd)
+            except BackendError as exc:
+                res.trip = Trip("write-error", f"writing the command failed at "
+                                               f"t = {tick / rate_hz:.3f} s ({exc})")
+                break
             sample(tick, tick / rate_hz, cmd, ref, a0, a1, a2, a3, info.wall_time_ns)
             if timed:
                 if i >= starts.size:

@@ -23,7 +23,7 @@ from rig import registry
 from rig.clock import enter_realtime, leave_realtime
 from rig.closed_loop import Controller
 from rig.config import RigConfig
-from rig.errors import Interrupted, RigError
+from rig.errors import Interrupted, RecordingError, RigError
 from rig.loop import LoopResult, StopFlag, run_loop, stop_on_signals
 from rig.safety import SafetySupervisor
 
@@ -79,7 +79,6 @@ def execute(exp: Experiment, *, progress: Callable[[int, int], None] | None = No
     rate = float(exp.rate_hz or exp.config.loop.rate_hz)
     n_ticks = int(round(exp.duration_s * rate))
     stop = stop or StopFlag()
-    rt_status = None
     affinity = _affinity()
     with stop_on_signals(stop):
         _not_stopped(stop)
@@ -92,34 +91,54 @@ def execute(exp: Experiment, *, progress: Callable[[int, int], None] | None = No
             _not_stopped(stop)
             start_ns = time.time_ns()
             meta = _metadata(exp, caps, rate, start_ns)
-            exp.out.parent.mkdir(parents=True, exist_ok=True)
-            with RecordingWriter(exp.out, metadata=meta, config_text=exp.config.text,
-                                 config_name=f"{exp.config.name}.toml",
-                                 start_time_ns=start_ns) as writer:
-                writer.write_log("info", f"run started: {exp.controller.mode} on the "
-                                         f"{exp.backend} backend for {exp.duration_s:g} s at "
-                                         f"{rate:g} Hz", log_time_ns=start_ns)
-                if exp.realtime:
-                    rt_status = enter_realtime()
-                    writer.write_log("info" if rt_status.sched_fifo else "warning",
-                                     "realtime: " + rt_status.summary(), log_time_ns=start_ns)
-                try:
-                    result = run_loop(backend, exp.controller, safety, writer, n_ticks=n_ticks,
-                                      rate_hz=rate, stop=stop, progress=progress,
-                                      status_extra={"realtime": rt_status.summary()
-                                                    if rt_status else "virtual clock"})
-                except BaseException as exc:
-                    _log_abort(writer, exc)
-                    raise
-                finally:
-                    if rt_status is not None:
-                        leave_realtime(rt_status, affinity)
-                writer.write_log("info", f"run ended: {result.samples} samples, "
-                                         f"{result.overruns} overruns, "
-                                         f"{safety.counters.limited} limited commands",
-                                 log_time_ns=result.end_time_ns or None)
+            try:
+                exp.out.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise RecordingError(f"Cannot create the directory {exp.out.parent} for the "
+                                     f"recording: {exc.strerror or exc}.") from None
+            writer = RecordingWriter(exp.out, metadata=meta, config_text=exp.config.text,
+                                     config_name=f"{exp.config.name}.toml",
+                                     start_time_ns=start_ns)
+            try:
+                with writer:
+                    result, rt_status = _record(exp, backend, safety, writer, rate, n_ticks,
+                                                stop, progress, start_ns, affinity)
+            except BaseException:
+                if writer.samples_written == 0:
+                    # the run failed before its first sample (a backend refusing to start):
+                    # leave no file behind that no reader could use
+                    exp.out.unlink(missing_ok=True)
+                raise
     return RunOutcome(exp.out, result, safety.counters.limited,
                       rt_status.summary() if rt_status else "")
+
+
+def _record(exp: Experiment, backend: Any, safety: SafetySupervisor, writer: Any, rate: float,
+            n_ticks: int, stop: StopFlag, progress: Callable[[int, int], None] | None,
+            start_ns: int, affinity: set[int] | None) -> tuple[LoopResult, Any]:
+    """The run itself, between the recording's first and last log entries."""
+    rt_status = None
+    writer.write_log("info", f"run started: {exp.controller.mode} on the {exp.backend} backend "
+                             f"for {exp.duration_s:g} s at {rate:g} Hz", log_time_ns=start_ns)
+    if exp.realtime:
+        rt_status = enter_realtime()
+        writer.write_log("info" if rt_status.sched_fifo else "warning",
+                         "realtime: " + rt_status.summary(), log_time_ns=start_ns)
+    try:
+        result = run_loop(backend, exp.controller, safety, writer, n_ticks=n_ticks, rate_hz=rate,
+                          stop=stop, progress=progress,
+                          status_extra={"realtime": rt_status.summary() if rt_status
+                                        else "virtual clock"})
+    except BaseException as exc:
+        _log_abort(writer, exc)
+        raise
+    finally:
+        if rt_status is not None:
+            leave_realtime(rt_status, affinity)
+    writer.write_log("info", f"run ended: {result.samples} samples, {result.overruns} overruns, "
+                             f"{safety.counters.limited} limited commands",
+                     log_time_ns=result.end_time_ns or None)
+    return result, rt_status
 
 
 def _not_stopped(stop: StopFlag) -> None:

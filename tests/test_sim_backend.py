@@ -217,7 +217,7 @@ def test_bad_fault_text_is_a_config_error(text):
 
 def test_fault_kinds():
     assert set(KINDS) == {"read-error", "stuck-angle", "sensor-dropout", "late-ticks",
-                          "saturate", "can-frame-loss"}
+                          "saturate", "can-frame-loss", "can-heartbeat-loss"}
     assert parse_fault(" late-ticks@2.5 ") == FaultSpec("late-ticks", 2.5)
     assert str(FaultSpec("read-error", 2.0)) == "read-error@2"
 

@@ -29,10 +29,13 @@ def summarize(path: str | os.PathLike) -> dict:
     ``duration_s``, ``sample_rate_hz``, ``first_tick``, ``last_tick``,
     ``missing_ticks``, the run parameters (``mode``, ``signal``, ``level``, ``gain``,
     ``reference``, ``seed``, ``backend``; None when absent), ``start_time``,
-    ``metadata``, ``overruns`` (from the last status, None without one),
-    ``statuses``, ``logs``, ``safety_events`` (log entries of level warning or
-    above, with ``t_s`` seconds after the first sample), ``topics`` (messages per
-    topic), ``chunks``, ``bytes_lost`` and ``attachments`` (names).
+    ``metadata``, ``overruns`` (from the last status, the run's final one where it
+    was recorded; None without one), ``jitter`` (that status's tick-period error
+    statistics ``p50_s``/``p99_s``/``max_s`` of a timed run; None on a virtual clock),
+    ``realtime`` (its note on SCHED_FIFO / pinning / gc, None when absent),
+    ``statuses``, ``logs``, ``safety_events`` (log entries of level warning or above,
+    with ``t_s`` seconds after the first sample), ``topics`` (messages per topic),
+    ``chunks``, ``bytes_lost`` and ``attachments`` (names).
 
     Raises
     ------
@@ -43,8 +46,10 @@ def summarize(path: str | os.PathLike) -> dict:
     meta = rec.metadata
     first, last = int(rec.tick[0]), int(rec.tick[-1])
     t0_ns = int(rec.log_time_ns[0])
-    last_status = rec.statuses[-1] if rec.statuses else {}
+    final = [st for st in rec.statuses if st.get("final")]
+    last_status = final[-1] if final else (rec.statuses[-1] if rec.statuses else {})
     overruns = last_status.get("overruns")
+    jitter = last_status.get("jitter")
     events = [
         {
             "t_s": (entry.time_ns - t0_ns) / 1e9,
@@ -74,6 +79,8 @@ def summarize(path: str | os.PathLike) -> dict:
             "start_time": _lookup(meta, "start_time"),
             "metadata": dict(meta),
             "overruns": overruns,
+            "jitter": jitter if isinstance(jitter, dict) else None,
+            "realtime": last_status.get("realtime"),
             "statuses": len(rec.statuses),
             "logs": len(rec.logs),
             "safety_events": events,
@@ -111,6 +118,18 @@ def format_summary(summary: dict) -> str:
         "overruns    " + ("unknown (no status recorded)" if s["overruns"] is None
                           else str(s["overruns"]))
     )
+    jitter = s.get("jitter")
+    if jitter:
+        def ms(key: str) -> str:
+            value = jitter.get(key)
+            if value is None:
+                return "n/a"
+            return f"{value * 1e3:.3f} ms" if value >= 5e-7 else "<0.001 ms"
+
+        lines.append(f"jitter      p50 {ms('p50_s')}, p99 {ms('p99_s')}, max {ms('max_s')} "
+                     "(tick-period error, wall clock)")
+    if s.get("realtime") and s["realtime"] != "virtual clock":
+        lines.append(f"realtime    {s['realtime']}")
     lines.append("topics      " + ", ".join(f"{t} {n}" for t, n in s["topics"].items()))
     if s["attachments"]:
         lines.append("attachments " + ", ".join(s["attachments"]))

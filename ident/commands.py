@@ -1,0 +1,324 @@
+"""What each ``ident`` command does (the parser is in :mod:`ident.cli`).
+
+Every command reads its data through :func:`ident.data.load_data` with the same
+options (``--inputs``, ``--outputs``, ``--time``, ``--rate``, ``--start``,
+``--duration``) and preprocesses them by a preset (``--preprocess``): the paper's
+for rig data, none for other data. Commands that take a model (``modes``,
+``reduce``, ``validate``) read the data as the model's fit did - its columns, its
+sample rate when the file states none, its preprocessing - unless told otherwise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+from . import report
+from .auto import AutoOptions
+from .data import Dataset, load_data
+from .errors import DataError, IdentError, OrderError
+from .fit import fit, sweep
+from .model import Model, jsonable, load_model, save_model
+from .orse import default_block_rows, singular_values
+from .preprocess import PreprocessOptions, preprocess
+from .reduce import parse_labels
+from .stabilization import Tolerances, stabilization
+from .workflow import mode_table, recorded_options, reduce_model, validate_model
+
+#: records this long get a progress line on standard error
+LONG_RECORD = 100_000
+
+
+def parse_orders(text: str) -> list[int]:
+    """``"13-20"``, ``"13,15,17"`` or a mix into a list of orders."""
+    orders: list[int] = []
+    for part in (p.strip() for p in text.split(",")):
+        try:
+            bounds = [int(x) for x in part.split("-", 1)] if part else []
+        except ValueError:
+            raise OrderError(f"cannot read orders {text!r}; use e.g. 13-20 or 13,15,17") from None
+        if len(bounds) == 2:
+            if bounds[1] < bounds[0]:
+                raise OrderError(f"order range {part} runs backwards")
+            orders.extend(range(bounds[0], bounds[1] + 1))
+        else:
+            orders.extend(bounds)
+    if not orders:
+        raise OrderError("no orders given")
+    bad = [n for n in orders if n < 1]
+    if bad:
+        raise OrderError(f"orders must be positive, got {bad[0]}")
+    return orders
+
+
+def emit_json(obj: dict) -> None:
+    """Print one JSON object on standard output (non-finite numbers as null)."""
+    print(json.dumps(jsonable(obj), allow_nan=False))
+
+
+def note(text: str) -> None:
+    """A message on standard error."""
+    print(f"ident: {text}", file=sys.stderr)
+
+
+# -- data and preprocessing --------------------------------------------------------------
+
+
+def _read(args, path: str, start, duration, model: Model | None) -> Dataset:
+    """``load_data`` with the command's column and rate options (or the model's)."""
+    cols = model.source.get("columns") if model is not None else None
+    cols = cols if isinstance(cols, dict) else {}
+    inputs = args.inputs if args.inputs is not None else cols.get("inputs")
+    outputs = args.outputs if args.outputs is not None else cols.get("outputs")
+    fallback = 1.0 / model.dt if model is not None else None
+    kwargs = dict(time=args.time, rate=args.rate, fallback_rate=fallback)
+    try:
+        return load_data(path, start, duration, inputs=inputs, outputs=outputs, **kwargs)
+    except DataError:
+        if model is None or (args.inputs is not None or args.outputs is not None) or not cols:
+            raise
+        # another kind of file than the fit's: its default signals, if they fit the model
+        data = load_data(path, start, duration, **kwargs)
+        if data.u.shape[1] != model.r or data.y.shape[1] != model.m:
+            raise
+        note(f"{path} lacks the fit's columns; using its {', '.join(data.inputs)} -> "
+             f"{', '.join(data.outputs)}")
+        return data
+
+
+def load(args, path: str, start=None, duration=None, model: Model | None = None) -> Dataset:
+    """Read the data of a command, with notes for incomplete, long or guessed data."""
+    data = _read(args, path, start, duration, model)
+    if data.note:
+        note(f"warning: {path} is incomplete ({data.note})")
+    if data.samples >= LONG_RECORD:
+        note(f"{data.samples} samples ({data.duration:.1f} s) loaded")
+    if data.guessed:
+        note(f"{path}: input {', '.join(data.inputs)}, outputs {', '.join(data.outputs)} "
+             "(choose others with --inputs and --outputs)")
+    if model is not None:
+        if abs(data.dt - model.dt) > 1e-6 * model.dt:
+            raise DataError(f"{path} is sampled at {1 / data.dt:g} Hz but the model at "
+                            f"{1 / model.dt:g} Hz")
+        if data.u.shape[1] != model.r or data.y.shape[1] != model.m:
+            raise DataError(f"{path} gives {data.u.shape[1]} input(s) and {data.y.shape[1]} "
+                            f"output(s) but the model has {model.r} and {model.m}; choose the "
+                            "columns with --inputs and --outputs")
+    return data
+
+
+def fit_options(args, data: Dataset) -> PreprocessOptions:
+    """The preprocessing of a fit: ``--preprocess`` (default by the kind of data)."""
+    preset = "none" if args.no_preprocess else (args.preprocess or data.default_preset)
+    if preset != "paper":
+        return PreprocessOptions.preset_named(preset)
+    opts = PreprocessOptions.for_outputs(
+        data.outputs,
+        lowpass=not args.no_filter,
+        mode=args.filter_mode,
+        cutoff_hz=args.cutoff,
+        bias=not args.no_bias,
+        zero_initial=not args.no_zero_initial,
+        scale=not args.no_scale,
+    )
+    if args.no_zero_mean:
+        opts = dataclasses.replace(opts, zero_mean=())
+    if opts.lowpass and opts.cutoff_hz >= 0.5 / data.dt:
+        note(f"warning: the {opts.cutoff_hz:g} Hz low-pass is not below the Nyquist frequency "
+             f"{0.5 / data.dt:g} Hz; filtering skipped")
+        opts = dataclasses.replace(opts, lowpass=False)
+    return opts
+
+
+def model_options(args, model: Model, data: Dataset) -> PreprocessOptions:
+    """The preprocessing for a model's data: recorded, unless ``--preprocess`` says otherwise."""
+    if args.no_preprocess:
+        return PreprocessOptions.off()
+    if args.preprocess:
+        opts = PreprocessOptions.preset_named(args.preprocess, model.outputs)
+        if opts.lowpass and opts.cutoff_hz >= 0.5 / data.dt:
+            opts = dataclasses.replace(opts, lowpass=False)
+        return opts
+    return recorded_options(model)
+
+
+def _fit_window(model: Model, args) -> tuple[float | None, float | None]:
+    """The window the model was fitted on, unless --start/--duration override it."""
+    src = model.source
+    start = args.start if args.start is not None else src.get("start")
+    duration = args.duration if args.duration is not None else src.get("duration")
+    if args.start is not None and args.duration is None:
+        duration = None
+    return start, duration
+
+
+# -- commands -------------------------------------------------------------------------
+
+
+def cmd_fit(args) -> int:
+    data = load(args, args.file, args.start, args.duration)
+    res = fit(data.u, data.y, data.dt, args.order, args.block_rows,
+              preprocess_options=fit_options(args, data), inputs=data.inputs,
+              outputs=data.outputs, source=data.source(), estimate_d=args.feedthrough,
+              estimate_x0=args.x0 == "estimate")
+    if args.out:
+        save_model(res.model, args.out)
+    if args.json:
+        emit_json(res.to_json())
+    else:
+        print(report.fit_text(res, data))
+        if args.out:
+            print(f"model written to {args.out}")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    data = load(args, args.file, args.start, args.duration)
+    orders = parse_orders(args.orders)
+    progress = None
+    if data.samples >= LONG_RECORD:
+        note(f"fitting {len(orders)} orders")
+        progress = lambda n: note(f"order {n} done")  # noqa: E731
+    results = sweep(data.u, data.y, data.dt, orders, args.block_rows,
+                    preprocess_options=fit_options(args, data), inputs=data.inputs,
+                    outputs=data.outputs, source=data.source(), progress=progress,
+                    estimate_d=args.feedthrough, estimate_x0=args.x0 == "estimate")
+    if args.json:
+        emit_json({"rows": [res.to_json() for res in results]})
+    else:
+        print(report.sweep_text(results, data))
+    return 0
+
+
+def cmd_svd(args) -> int:
+    if args.count < 1:
+        raise IdentError(f"--count must be at least 1, got {args.count}")
+    data = load(args, args.file, args.start, args.duration)
+    q = args.block_rows or default_block_rows(20)
+    prep = preprocess(data.u, data.y, data.dt, fit_options(args, data))
+    values = singular_values(prep.u, prep.y, q, args.count)
+    if args.plot:
+        from .plots import plot_singular_values
+
+        plot_singular_values(values, args.plot, args.count,
+                             f"{Path(args.file).name}: first {args.count} singular values, q = {q}")
+    if args.json:
+        emit_json({"block_rows": q, "samples": data.samples,
+                   "singular_values": [float(v) for v in values[: args.count]]})
+    else:
+        print(report.svd_text(values[: args.count], q, data))
+        if args.plot:
+            print(f"plot written to {args.plot}")
+    return 0
+
+
+def _tolerances(args) -> Tolerances:
+    return Tolerances(args.freq_tol, args.damping_tol, args.mac)
+
+
+def cmd_stabilization(args) -> int:
+    data = load(args, args.file, args.start, args.duration)
+    orders = parse_orders(args.orders)
+    prep = preprocess(data.u, data.y, data.dt, fit_options(args, data))
+    diagram = stabilization(prep.u, prep.y, data.dt, orders, args.block_rows,
+                            tolerances=_tolerances(args), min_count=args.min_count)
+    if args.plot:
+        from .plots import plot_stabilization
+
+        plot_stabilization(diagram, args.plot, prep.y,
+                           title=f"{Path(args.file).name}: stabilisation diagram, "
+                                 f"q = {diagram.block_rows}")
+    if args.json:
+        emit_json(diagram.to_json())
+    else:
+        print(report.stabilization_text(diagram, data))
+        if args.plot:
+            print(f"plot written to {args.plot}")
+    return 0
+
+
+def cmd_modes(args) -> int:
+    model = load_model(args.model)
+    data = load(args, args.data, *_fit_window(model, args), model=model)
+    options = model_options(args, model, data) if (args.preprocess or args.no_preprocess) \
+        else None
+    table = mode_table(model, data.u, stabilize=args.stabilize, options=options, y=data.y)
+    if args.json:
+        emit_json(table.to_json())
+    else:
+        print(report.modes_text(table, model))
+    return 0
+
+
+def cmd_reduce(args) -> int:
+    if args.keep is not None and args.by is not None:
+        raise IdentError("give either --keep LABELS or --by mrm|msv|auto, not both")
+    if args.keep is None and args.by is None:
+        raise IdentError("give either --keep LABELS, --by mrm|msv with --order N, or --by auto")
+    if args.by in ("mrm", "msv") and args.order is None:
+        raise OrderError("--by mrm and --by msv need --order N (the reduced order)")
+    model = load_model(args.model)
+    data = load(args, args.data, *_fit_window(model, args), model=model)
+    keep = parse_labels(args.keep) if args.keep is not None else None
+    auto = AutoOptions(_tolerances(args), args.min_fraction, args.mrm_share, args.max_order)
+    x0 = args.x0 or ("estimate" if model.source.get("estimate_x0") else "zero")
+    options = model_options(args, model, data) if (args.preprocess or args.no_preprocess) \
+        else None
+    red = reduce_model(model, data.u, data.y, keep=keep, by=args.by, order=args.order,
+                       update=args.update, stabilize=args.stabilize, options=options,
+                       auto=auto, x0=x0)
+    if args.out:
+        save_model(red.model, args.out)
+    if args.plot:
+        from .plots import plot_outputs
+
+        scales = red.scales
+        plot_outputs(data.t, red.y / scales, [(f"{name} (n = {order})", v.y_hat / scales)
+                                              for name, order, v in red.rows], args.plot,
+                     names=model.outputs, title=f"{Path(args.data).name}: kept "
+                                                f"{', '.join(red.kept)}")
+    if args.json:
+        emit_json(red.to_json())
+    else:
+        print(report.reduce_text(red, model))
+        if args.out:
+            print(f"model written to {args.out}")
+    return 0
+
+
+def cmd_validate(args) -> int:
+    model = load_model(args.model)
+    data = load(args, args.data, args.start, args.duration, model=model)
+    result, prep = validate_model(model, data.u, data.y,
+                                  options=model_options(args, model, data), x0=args.x0)
+    if args.plot:
+        from .plots import plot_outputs
+
+        src = model.source
+        split = None
+        if src.get("duration") and abs(float(src.get("start") or 0.0) - data.start) < data.dt:
+            end = float(src.get("start") or 0.0) + float(src["duration"])
+            split = end if data.start < end < data.start + data.duration else None
+        plot_outputs(data.t, prep.volts, [(f"model (n = {model.n})", result.y_hat)], args.plot,
+                     names=model.outputs, split=split, title=Path(args.data).name)
+    if args.json:
+        emit_json(result.to_json())
+    else:
+        print(report.validate_text(result, model, data))
+        if args.plot:
+            print(f"plot written to {args.plot}")
+    return 0
+
+
+def cmd_bode(args) -> int:
+    models = [(f"{Path(p).stem} (n = {m.n})", m) for p, m in
+              ((p, load_model(p)) for p in args.models)]
+    if len({(m.inputs, m.outputs) for _, m in models}) > 1:
+        raise IdentError("the models have different inputs or outputs; plot them separately")
+    from .plots import plot_bode
+
+    plot_bode(models, args.plot)
+    print(f"plot written to {args.plot}")
+    return 0

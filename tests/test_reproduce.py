@@ -1,0 +1,260 @@
+"""``rig reproduce``: the paper's campaign as a report (tables, figures, results.json, verdicts)."""
+
+import contextlib
+import copy
+import io
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ident.cli import main as ident_main
+from rig import reproduce_modes, reproduce_paper, reproduce_verdicts
+from rig.cli import main
+from rig.config import load_config
+from rig.recording import read_recording
+from rig.reproduce_campaign import DATA_SETS, record
+
+RECORDINGS = Path(__file__).resolve().parent.parent / "recordings"
+PNG = b"\x89PNG\r\n\x1a\n"
+FIGURES = [str(k) for k in range(2, 13)]
+FIT_KEYS = {"order", "block_rows", "samples", "delta", "delta_mean", "stable", "n_real",
+            "singular_values", "modes"}
+FIT_MODE_KEYS = {"label", "lambda_re", "lambda_im", "abs", "freq_hz", "zeta"}
+MODE_KEYS = {"label", "freq_hz", "zeta", "abs", "mrm", "mrm_rank", "msv", "msv_rank"}
+ROW_KEYS = {"model", "order", "delta", "delta_mean", "kept"}
+MODELS = {"6": ["I", "II"], "8": ["I", "II", "III"], "10": ["I", "II"]}
+SAMPLE_FIELDS = ["tick", "t", "command_v", "reference_v", "hub_angle_v", "motor_speed_v",
+                 "base_strain_v", "mid_strain_v"]
+
+
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory):
+    """A --quick campaign from the committed recordings, progress captured."""
+    out = tmp_path_factory.mktemp("reproduce")
+    err, stdout = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(stdout):
+        code = main(["reproduce", "--from", str(RECORDINGS), "--out", str(out), "--quick"])
+    assert code == 0, err.getvalue()
+    results = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    report = (out / "report.md").read_text(encoding="utf-8")
+    return out, results, report, err.getvalue()
+
+
+def _rows(results, table):
+    return {row["model"]: row for row in results["tables"][table]["rows"]}
+
+
+def test_report_has_every_table_and_figure(campaign):
+    out, results, report, _ = campaign
+    for k in range(1, 11):
+        assert re.search(rf"^## Table {k}\. ", report, re.M), f"Table {k} missing"
+    for k in FIGURES:
+        name = results["figures"][k]["file"]
+        assert f"![Figure {k}]({name})" in report
+        data = (out / name).read_bytes()
+        assert data.startswith(PNG) and len(data) > 5000
+    # the paper's numbers sit beside ours
+    assert "0.3343" in report and "0-0880" not in report and "0.0880" in report
+    assert report.count("| paper |") >= 8 + 3 * 5
+
+
+def test_progress_is_one_line_per_step(campaign):
+    lines = campaign[3].strip().splitlines()
+    assert len(lines) >= 15
+    assert all(line.startswith("rig reproduce [") for line in lines)
+    assert any("Table 8" in line for line in lines) and "done" in lines[-1]
+
+
+def test_table1_describes_the_data_sets(campaign):
+    rows = campaign[1]["tables"]["1"]["rows"]
+    assert [r["set"] for r in rows] == [1, 2, 3, 4]
+    assert [r["mode"] for r in rows] == ["open-loop"] * 2 + ["closed-loop"] * 2
+    assert [r["level_v"] for r in rows[:2]] == [1.5, 2.0]
+    assert [r["gain"] for r in rows[2:]] == [0.7, 1.0]
+    assert all(r["samples"] == 3000 and r["matches_paper"] for r in rows)
+    assert all(Path(r["file"]).name.startswith(f"set{r['set']}") for r in rows)
+
+
+def test_sweep_tables_are_ident_fit_objects(campaign):
+    results = campaign[1]
+    for table, data_set in (("2", 1), ("3", 2), ("4", 4)):
+        t = results["tables"][table]
+        assert t["set"] == data_set and t["rows"]
+        assert results["campaign"]["orders"][str(data_set)] == [r["order"] for r in t["rows"]]
+        for row in t["rows"]:
+            assert FIT_KEYS <= set(row)
+            assert row["block_rows"] == 5 * row["order"] and row["samples"] == 1500
+            assert len(row["delta"]) == 4
+            assert sum(2 if m["freq_hz"] else 1 for m in row["modes"]) == row["order"]
+            assert all(FIT_MODE_KEYS <= set(m) for m in row["modes"])
+            assert row["stable"] == (not row["unstable"])
+
+
+def test_sweep_row_equals_ident_fit(campaign, capsys):
+    row = next(r for r in campaign[1]["tables"]["3"]["rows"] if r["order"] == 13)
+    capsys.readouterr()
+    assert ident_main(["fit", str(RECORDINGS / "set2-open-loop-2V.mcap"), "--order", "13",
+                       "--duration", "5", "--json"]) == 0
+    fit = json.loads(capsys.readouterr().out)
+    np.testing.assert_allclose(row["delta"], fit["delta"], rtol=1e-9)
+    assert row["n_real"] == fit["n_real"] and row["stable"] == fit["stable"]
+
+
+def test_mode_tables_are_ident_modes_objects(campaign):
+    results = campaign[1]
+    for table, order in (("5", 13), ("7", 19), ("9", 15)):
+        t = results["tables"][table]
+        assert t["order"] == order
+        modes = t["modes"]
+        assert all(MODE_KEYS <= set(m) for m in modes)
+        assert sum(2 if m["freq_hz"] else 1 for m in modes) == order
+        for key in ("mrm_rank", "msv_rank"):
+            assert sorted(m[key] for m in modes) == list(range(1, len(modes) + 1))
+    assert results["tables"]["5"]["stabilized"]
+    assert all(m["abs"] <= 1.0 + 1e-12 for m in results["tables"]["5"]["modes"])
+
+
+def test_table6_equals_ident_reduce(campaign, capsys):
+    out, results = campaign[0], campaign[1]
+    capsys.readouterr()
+    assert ident_main(["reduce", str(out / "models" / "set2-n13.json"), "--data",
+                       str(RECORDINGS / "set2-open-loop-2V.mcap"), "--by", "mrm", "--order",
+                       "7", "--stabilize", "--json"]) == 0
+    red = json.loads(capsys.readouterr().out)
+    rows = _rows(results, "6")
+    assert rows["I, reduced"]["kept"] == red["kept"]
+    for ours, theirs in zip(("Original", "I, reduced", "I, updated"), red["rows"], strict=True):
+        np.testing.assert_allclose(rows[ours]["delta"], theirs["delta"], rtol=1e-9)
+
+
+def test_reduction_tables_shapes(campaign):
+    results = campaign[1]
+    for table, romans in MODELS.items():
+        rows = results["tables"][table]["rows"]
+        names = ["Original"] + [f"{r}, {k}" for r in romans for k in ("reduced", "updated")]
+        assert [row["model"] for row in rows] == names
+        for row in rows:
+            assert ROW_KEYS <= set(row) and len(row["delta"]) == 4
+        by_name = _rows(results, table)
+        for roman in romans:
+            kept = by_name[f"{roman}, reduced"]["kept"]
+            assert kept == by_name[f"{roman}, updated"]["kept"]
+            assert by_name[f"{roman}, reduced"]["order"] == sum(
+                2 if "/" in label else 1 for label in kept)
+    assert _rows(results, "6")["I, reduced"]["order"] <= 7
+    assert _rows(results, "8")["I, reduced"]["order"] <= 11
+    assert _rows(results, "10")["II, reduced"]["order"] <= 8
+
+
+def test_mrm_updated_models_fit_no_worse_than_their_truncations(campaign):
+    results = campaign[1]
+    for table in MODELS:
+        rows = _rows(results, table)
+        assert rows["I, updated"]["delta_mean"] <= rows["I, reduced"]["delta_mean"] + 1e-9
+    rows = _rows(results, "8")  # model II: MRM plus modal knowledge
+    assert rows["II, updated"]["delta_mean"] <= rows["II, reduced"]["delta_mean"] + 1e-9
+
+
+def test_figure_numbers(campaign):
+    figs = campaign[1]["figures"]
+    for k in ("5", "6", "8", "9"):
+        assert figs[k]["kind"] == "projection" and figs[k]["samples"] == 3000
+        assert len(figs[k]["beyond"]["delta"]) == 4
+    assert figs["7"]["kind"] == figs["10"]["kind"] == "matching"
+    assert (figs["7"]["data_set"], figs["7"]["model_set"]) == (1, 2)
+    assert len(figs["4"]["singular_values"]) == 50
+    assert 0.25 - 1e-9 <= figs["2"]["pulse_min_s"] <= figs["2"]["pulse_max_s"] <= 1.5 + 1e-9
+
+
+def test_conclusions_are_computed_from_the_tables(campaign):
+    results, report = campaign[1], campaign[2]
+    again = reproduce_verdicts.conclusions(results["tables"], results["campaign"]["bending_hz"],
+                                           reproduce_paper.tables(), reproduce_paper.BENDING_HZ)
+    assert [c["verdict"] for c in again] == [c["verdict"] for c in results["conclusions"]]
+    assert len(again) == len(reproduce_verdicts.RULES)
+    for c in results["conclusions"]:
+        assert c["verdict"] in ("holds", "partly", "does not hold", "not testable")
+        assert f"| **{c['verdict']}** | {c['evidence']} |" in report
+
+
+def test_rules_give_the_papers_conclusions_on_its_numbers():
+    verdicts = reproduce_verdicts.conclusions(reproduce_paper.tables(), reproduce_paper.BENDING_HZ,
+                                              reproduce_paper.tables(), reproduce_paper.BENDING_HZ)
+    assert [c["verdict"] for c in verdicts] == ["holds"] * len(verdicts)
+
+
+def test_rules_follow_the_numbers():
+    tables = copy.deepcopy(reproduce_paper.tables())
+    tables["2"], tables["4"] = tables["4"], tables["2"]  # open-loop fits now the better ones
+    for table, roman in reproduce_verdicts.MSV_MODEL.items():  # MSV models as good as MRM's
+        rows = {r["model"]: r for r in tables[table]["rows"]}
+        rows[f"{roman}, updated"]["delta_mean"] = rows["I, updated"]["delta_mean"]
+    rows = {r["model"]: r for r in tables["6"]["rows"]}
+    rows["II, reduced"]["kept"].append("9/10")  # MSV keeps the motor pair too
+    verdicts = {c["key"]: c["verdict"] for c in reproduce_verdicts.conclusions(
+        tables, reproduce_paper.BENDING_HZ, tables, reproduce_paper.BENDING_HZ)}
+    assert verdicts["closed_loop_fits_better"] == "does not hold"
+    assert verdicts["closed_loop_more_stable"] == "does not hold"
+    assert verdicts["mrm_updated_close"] == "does not hold"
+    assert verdicts["mrm_keeps_motor_mode"] == "does not hold"
+    assert verdicts["updating_improves"] == "holds"
+
+
+def test_modal_knowledge_rule_picks_the_papers_model_ii():
+    modes = reproduce_paper.mode_table("7")["modes"]
+    kept, notes = reproduce_modes.modal_knowledge_selection(modes, reproduce_paper.BENDING_HZ)
+    assert kept == ["15/16", "19", "11/12", "5/6"]  # the paper's model II, in MRM order
+    assert len(notes) == 4
+    assert reproduce_modes.motor_mode(reproduce_paper.mode_table("5")["modes"], 8.9)["label"] \
+        == "9/10"
+
+
+def test_paper_tables_transcribed_in_shape():
+    paper = reproduce_paper.tables()
+    assert sorted(paper, key=int) == [str(k) for k in range(1, 11)]
+    for k in ("2", "3", "4"):
+        assert [r["order"] for r in paper[k]["rows"]] == list(range(13, 21))
+        for r in paper[k]["rows"]:  # the mean column is the mean of the four ratios
+            assert abs(sum(r["delta"]) / 4 - r["delta_mean"]) < 6e-4
+    for k, order in (("5", 13), ("7", 19), ("9", 15)):
+        assert sum(2 if m["freq_hz"] else 1 for m in paper[k]["modes"]) == order
+
+
+@pytest.mark.parametrize("number", [1, 4])
+def test_recorded_data_set_equals_the_committed_file(tmp_path, number):
+    ds = DATA_SETS[number - 1]
+    path = record(ds, "sim", load_config("sim"), tmp_path)
+    ours, committed = read_recording(path), read_recording(RECORDINGS / ds.file_name)
+    for name in SAMPLE_FIELDS:
+        assert np.array_equal(getattr(ours, name), getattr(committed, name), equal_nan=True), name
+    assert ours.metadata["data_set"] == str(number)
+
+
+def test_from_a_folder_missing_a_data_set(tmp_path, capsys):
+    for ds in DATA_SETS[:3]:
+        (tmp_path / ds.file_name).write_bytes((RECORDINGS / ds.file_name).read_bytes())
+    code = main(["reproduce", "--from", str(tmp_path), "--out", str(tmp_path / "out"),
+                 "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and "set4*.mcap" in err and "Traceback" not in err
+
+
+@pytest.mark.slow
+def test_full_campaign_on_the_simulator(tmp_path):
+    out = tmp_path / "full"
+    with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
+        assert main(["reproduce", "--out", str(out)]) == 0
+    results = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    for ds in DATA_SETS:  # the simulator is deterministic: the committed files come back
+        ours, committed = read_recording(out / "data" / ds.file_name), \
+            read_recording(RECORDINGS / ds.file_name)
+        for name in SAMPLE_FIELDS:
+            assert np.array_equal(getattr(ours, name), getattr(committed, name), equal_nan=True)
+    for table in ("2", "3", "4"):
+        assert [r["order"] for r in results["tables"][table]["rows"]] == list(range(13, 21))
+    assert all((out / f["file"]).stat().st_size > 5000 for f in results["figures"].values())
+    assert results["campaign"]["seconds"]["total"] < 120
