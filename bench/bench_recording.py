@@ -2,21 +2,28 @@
 
 Prints the write time (300 Hz samples fed as fast as possible through
 ``RecordingWriter.write_sample``), the project's fast read, its per-record read, and
-the official ``mcap`` reader iterating the same messages (the baseline), with ratios.
+the official ``mcap`` reader iterating the same messages (the baseline), with ratios,
+and the cost of one ``write_sample`` call in a loop paced at 300 Hz (what a tick pays).
+The read target is SPEC 12's 3 s for an hour, scaled to ``--seconds``.
 
     /tmp/venv/bin/python bench/bench_recording.py [--seconds 3600] [--official-decoder]
+                                                  [--quick] [--json PATH]
 """
 
 from __future__ import annotations
 
+import benchlib  # first: pins the BLAS threads before numpy is imported
+
 import argparse
 import os
 import statistics
-import struct
 import tempfile
 import time
 
 import numpy as np
+
+from benchlib import Figure, Report, fmt
+from workloads import official_read
 
 from rig.recording import RecordingWriter, read_recording
 
@@ -58,44 +65,29 @@ def paced_cost(path: str, seconds: float = 3.0) -> np.ndarray:
     return np.array(costs) / 1000.0
 
 
-def official(path: str, decode: bool) -> float:
-    from mcap.reader import make_reader
+def main(argv=None) -> None:
+    def extra(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--seconds", type=float, help="recording length (default 3600, 600 "
+                       "with --quick)")
+        p.add_argument("--repeat", type=int, help="fast-read repetitions (default 3, 2 quick)")
+        p.add_argument("--official-decoder", action="store_true",
+                       help="baseline decodes with mcap_ros2 (slower) instead of struct")
 
-    start = time.perf_counter()
-    unpack = struct.Struct("<Q7d").unpack_from
-    rows = []
-    with open(path, "rb") as fh:
-        if decode:
-            from mcap_ros2.decoder import DecoderFactory
-
-            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
-            for _, _, _, msg in reader.iter_decoded_messages(topics=["/rig/io"]):
-                rows.append((msg.tick, msg.t, msg.command_v, msg.hub_angle_v))
-        else:
-            reader = make_reader(fh)
-            for _, _, message in reader.iter_messages(topics=["/rig/io"]):
-                rows.append(unpack(message.data, 4))
-    np.array(rows)
-    return time.perf_counter() - start
-
-
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=3600.0, help="recording length")
-    parser.add_argument("--repeat", type=int, default=3, help="fast-read repetitions")
-    parser.add_argument("--official-decoder", action="store_true",
-                        help="baseline decodes with mcap_ros2 (slower) instead of struct")
-    args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
+    args = benchlib.parse_args(__doc__.splitlines()[0], argv, extra)
+    seconds = args.seconds or (600.0 if args.quick else 3600.0)
+    repeat = args.repeat or (2 if args.quick else 3)
+    rep = Report("recording write and read", quick=args.quick)
+    rep.header()
+    label = "1 h" if seconds == 3600 else f"{seconds:g} s"
+    with tempfile.TemporaryDirectory(prefix="flexrig-bench-") as tmp:
         path = os.path.join(tmp, "hour.mcap")
-        total, fed, n = write(path, args.seconds)
+        total, fed, n = write(path, seconds)
         size = os.path.getsize(path)
-        print(f"samples                {n}")
-        print(f"file size              {size / 1e6:.1f} MB ({size / n:.1f} B/sample)")
-        print(f"write (fed / closed)   {fed:.2f} s / {total:.2f} s  "
-              f"({total / n * 1e6:.2f} us per sample)")
+        print(f"   samples {n}, file size {size / 1e6:.1f} MB ({size / n:.1f} B/sample)")
+        rep.add(Figure(f"write {label} (write_sample, as fast as fed)", total / n * 1e6,
+                       "us/sample", note=f"fed in {fmt(fed)} s, closed after {fmt(total)} s"))
         fast = []
-        for _ in range(args.repeat):
+        for _ in range(repeat):
             start = time.perf_counter()
             rec = read_recording(path)
             fast.append(time.perf_counter() - start)
@@ -104,15 +96,22 @@ def main() -> None:
         start = time.perf_counter()
         read_recording(path, fast=False)
         slow_s = time.perf_counter() - start
-        print(f"fast read (median {args.repeat})  {fast_s:.3f} s   target <= 3 s")
-        print(f"per-record read        {slow_s:.3f} s")
-        base = official(path, args.official_decoder)
+        base, _ = official_read(path, decode=args.official_decoder)
         what = "mcap + mcap_ros2 decode" if args.official_decoder else "mcap iter + struct"
-        print(f"official reader        {base:.3f} s   ({what})")
-        print(f"ratio official / fast  {base / fast_s:.1f} x")
+        r, t = benchlib.faster(base, fast_s)
+        rep.add(Figure(f"read {label} (read_recording, fast path)", fast_s, "s",
+                       3.0 * seconds / 3600, baseline=f"official reader {fmt(base)} s ({what})",
+                       ratio=r, ratio_text=t,
+                       note=f"median of {repeat}" + ("" if seconds == 3600 else
+                                                     "; target scaled from 3 s per hour")))
+        r, t = benchlib.faster(base, slow_s)
+        rep.add(Figure(f"read {label} (read_recording, per-record)", slow_s, "s",
+                       baseline=f"official reader {fmt(base)} s", ratio=r, ratio_text=t))
         c = paced_cost(os.path.join(tmp, "paced.mcap"))
-        print(f"write_sample at 300 Hz median {np.median(c):.2f} us, mean {c.mean():.2f} us, "
-              f"p99 {np.percentile(c, 99):.1f} us, max {c.max():.1f} us (batch hand-over)")
+    rep.add(Figure("write_sample cost at 300 Hz, p99", float(np.percentile(c, 99)), "us",
+                   note=f"median {fmt(float(np.median(c)))} us, mean {fmt(float(c.mean()))} us, "
+                        f"max {fmt(float(c.max()))} us (batch hand-over); a tick is 3333 us"))
+    rep.save(args.json)
 
 
 if __name__ == "__main__":

@@ -166,7 +166,7 @@ def parse_args(description: str, argv: Sequence[str] | None = None,
     return parser.parse_args(argv)
 
 
-# ---- environment ---------------------------------------------------------------------------------
+# ---- environment --------------------------------------------------------------------------------
 def environment_line() -> str:
     threads = " ".join(f"{v}={os.environ.get(v)}" for v in THREAD_VARS[:3])
     return (f"python {platform.python_version()}, {os.cpu_count()} CPUs ({cpu_model()}); "
@@ -190,7 +190,7 @@ def cpu_model() -> str:
     return platform.processor() or "unknown CPU"
 
 
-# ---- timing --------------------------------------------------------------------------------------
+# ---- timing -------------------------------------------------------------------------------------
 def median_time(fn: Callable[[], object], repeat: int, warmup: int = 1) -> float:
     """Median wall time (s) of ``repeat`` calls of ``fn`` after ``warmup`` untimed calls."""
     for _ in range(warmup):
@@ -203,7 +203,7 @@ def median_time(fn: Callable[[], object], repeat: int, warmup: int = 1) -> float
     return statistics.median(times)
 
 
-# ---- memory --------------------------------------------------------------------------------------
+# ---- memory -------------------------------------------------------------------------------------
 def _status_kib(key: str) -> float | None:
     try:
         for line in Path("/proc/self/status").read_text().splitlines():
@@ -245,7 +245,7 @@ def rss_mib() -> float:
     return math.nan if kib is None else kib / 1024
 
 
-# ---- worker processes ----------------------------------------------------------------------------
+# ---- worker processes ---------------------------------------------------------------------------
 def run_worker(script: str, args: Sequence[str], timeout_s: float = 600.0,
                on_line: Callable[[dict], None] | None = None) -> list[dict]:
     """Run ``python bench/SCRIPT ARGS`` and return the JSON objects it printed, one a line.

@@ -33,6 +33,8 @@ from .stabilization import (
     StabilizationDiagram,
     Tolerances,
     default_min_count,
+    freq_distance,
+    freq_tolerance,
     stabilization,
 )
 
@@ -139,8 +141,9 @@ def _cluster_of(mode: Mode, diagram: StabilizationDiagram, order: int,
     for i, c in enumerate(diagram.clusters):
         if c.is_real == mode.is_pair:
             continue
-        d = abs(f - c.freq_hz) / max(f, c.freq_hz, 1e-300)
-        ok = d <= tol.freq and abs(z - c.zeta) <= tol.damping * max(abs(z), abs(c.zeta))
+        d = freq_distance(f, c.freq_hz)
+        ok = d <= freq_tolerance(c.is_real, tol) and (
+            c.is_real or abs(z - c.zeta) <= tol.damping * max(abs(z), abs(c.zeta)))
         if ok and d < best_d:
             best, best_d = i, d
     return best

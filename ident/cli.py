@@ -2,18 +2,26 @@
 
 ::
 
-    ident fit FILE --order N [--block-rows Q] [--start S] [--duration S] [--no-preprocess]
+    ident fit FILE --order N [--block-rows Q] [--x0 zero|estimate] [--feedthrough]
               [--out MODEL.json] [--json]
-    ident sweep FILE --orders 13-20 [--block-rows Q] [--start S] [--duration S] [--json]
+    ident sweep FILE --orders 13-20 [--block-rows Q|5n] [--json]
     ident svd FILE [--block-rows Q] [--count 50] [--plot PNG] [--json]
+    ident stabilization FILE --orders 4-40 [--block-rows Q] [--plot PNG] [--json]
     ident modes MODEL.json --data FILE [--stabilize] [--json]
-    ident reduce MODEL.json --data FILE (--keep 1/2,7/8,9/10,13 | --by mrm|msv --order N)
-              [--update B|C|none] [--stabilize] [--out MODEL.json] [--plot PNG] [--json]
-    ident validate MODEL.json --data FILE [--start S] [--duration S] [--plot PNG] [--json]
+    ident reduce MODEL.json --data FILE (--keep 1/2,7/8,9/10,13 | --by mrm|msv --order N
+              | --by auto) [--update B|C|none] [--stabilize] [--out MODEL.json] [--plot PNG]
+              [--json]
+    ident validate MODEL.json --data FILE [--x0 zero|estimate] [--plot PNG] [--json]
     ident bode MODEL.json [MODEL.json ...] --plot PNG
 
-``--json`` prints exactly one JSON object on standard output; messages go to
-standard error. Bad input (a missing or corrupt file, NaNs, too few samples, an
+    data options of every command that reads data:
+        [--inputs COLS] [--outputs COLS] [--time COL] [--rate HZ] [--start S] [--duration S]
+        [--preprocess paper|none|detrend|mean] [--no-preprocess]
+
+FILE is a flexrig recording (``.mcap``), a text file (``.csv``, ``.txt``, ...; with a
+header of names or without), ``.npz`` or MATLAB ``.mat``. ``--json`` prints exactly
+one JSON object on standard output; messages go to standard error. Bad input (a
+missing or corrupt file, unknown columns, NaNs, no sample rate, too few samples, an
 impossible order, a constant input, an unknown mode label) ends with one sentence
 on standard error and exit code 2.
 """
@@ -21,257 +29,104 @@ on standard error and exit code 2.
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 
-from . import report
-from .data import Dataset, load_data
-from .errors import IdentError, OrderError
-from .fit import fit, sweep
-from .model import Model, jsonable, load_model, save_model
-from .orse import default_block_rows, singular_values
-from .preprocess import PreprocessOptions, preprocess
-from .reduce import parse_labels
-from .workflow import mode_table, recorded_options, reduce_model, validate_model
+from . import commands
+from .commands import parse_orders
+from .errors import IdentError
+from .orse import PER_ORDER
+from .preprocess import PRESETS
 
-#: records this long get a progress line on standard error
-LONG_RECORD = 100_000
+__all__ = ["build_parser", "main", "parse_orders"]
 
+DATA_HELP = (
+    "FILE: a flexrig recording (.mcap), a text file (.csv/.txt/.dat/.tsv: columns separated "
+    "by commas, semicolons, tabs or spaces, with a header line of names or none), .npz or "
+    "MATLAB .mat. Choose the signals with --inputs/--outputs (header names, NPZ keys, MAT "
+    "variables, name[j] for a column of a matrix, 0-based numbers for text columns); by "
+    "default a text file's first column is the input and the others are outputs, and a file "
+    "holding u and y uses them. The sample rate comes from --rate, a dt/rate entry of the "
+    "file, or a time column (t, time, time_s, ...).")
 
-def parse_orders(text: str) -> list[int]:
-    """``"13-20"``, ``"13,15,17"`` or a mix into a list of orders."""
-    orders: list[int] = []
-    for part in (p.strip() for p in text.split(",")):
-        try:
-            bounds = [int(x) for x in part.split("-", 1)] if part else []
-        except ValueError:
-            raise OrderError(f"cannot read orders {text!r}; use e.g. 13-20 or 13,15,17") from None
-        if len(bounds) == 2:
-            if bounds[1] < bounds[0]:
-                raise OrderError(f"order range {part} runs backwards")
-            orders.extend(range(bounds[0], bounds[1] + 1))
-        else:
-            orders.extend(bounds)
-    if not orders:
-        raise OrderError("no orders given")
-    bad = [n for n in orders if n < 1]
-    if bad:
-        raise OrderError(f"orders must be positive, got {bad[0]}")
-    return orders
+SWEEP_BLOCK_ROWS_HELP = (
+    "Hankel block rows: a number for every order, or 5n for the paper's q = 5n per order "
+    "(as its Tables 2-4; one decomposition per order). Default: one q = 5 x the largest "
+    "order for all orders, so one R and one decomposition serve the whole sweep (about the "
+    "cost of one fit at the largest order)")
 
 
-def _emit_json(obj: dict) -> None:
-    print(json.dumps(jsonable(obj), allow_nan=False))
+def _block_rows(text: str) -> int | str:
+    if text.strip().lower() == PER_ORDER:
+        return PER_ORDER
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"block rows must be a number or {PER_ORDER}, "
+                                         f"got {text!r}") from None
 
 
-def _note(text: str) -> None:
-    print(f"ident: {text}", file=sys.stderr)
-
-
-def _data(path: str, start: float | None, duration: float | None) -> Dataset:
-    data = load_data(path, start, duration)
-    if data.note:
-        _note(f"warning: {path} is incomplete ({data.note})")
-    if data.samples >= LONG_RECORD:
-        _note(f"{data.samples} samples ({data.duration:.1f} s) loaded")
-    return data
-
-
-def _options(args, data: Dataset) -> PreprocessOptions:
-    if args.no_preprocess:
-        return PreprocessOptions.off()
-    opts = PreprocessOptions.for_outputs(
-        data.outputs,
-        lowpass=not args.no_filter,
-        mode=args.filter_mode,
-        cutoff_hz=args.cutoff,
-        bias=not args.no_bias,
-        zero_initial=not args.no_zero_initial,
-        scale=not args.no_scale,
-    )
-    if args.no_zero_mean:
-        opts = dataclasses.replace(opts, zero_mean=())
-    if opts.lowpass and opts.cutoff_hz >= 0.5 / data.dt:
-        _note(f"warning: the {opts.cutoff_hz:g} Hz low-pass is not below the Nyquist frequency "
-              f"{0.5 / data.dt:g} Hz; filtering skipped")
-        opts = dataclasses.replace(opts, lowpass=False)
-    return opts
-
-
-# -- commands -------------------------------------------------------------------------
-
-
-def cmd_fit(args) -> int:
-    data = _data(args.file, args.start, args.duration)
-    res = fit(data.u, data.y, data.dt, args.order, args.block_rows,
-              preprocess_options=_options(args, data), inputs=data.inputs,
-              outputs=data.outputs, source=data.source())
-    if args.out:
-        save_model(res.model, args.out)
-    if args.json:
-        _emit_json(res.to_json())
-    else:
-        print(report.fit_text(res, data))
-        if args.out:
-            print(f"model written to {args.out}")
-    return 0
-
-
-def cmd_sweep(args) -> int:
-    data = _data(args.file, args.start, args.duration)
-    orders = parse_orders(args.orders)
-    progress = None
-    if data.samples >= LONG_RECORD:
-        _note(f"fitting {len(orders)} orders")
-        progress = lambda n: _note(f"order {n} done")  # noqa: E731
-    results = sweep(data.u, data.y, data.dt, orders, args.block_rows,
-                    preprocess_options=_options(args, data), inputs=data.inputs,
-                    outputs=data.outputs, source=data.source(), progress=progress)
-    if args.json:
-        _emit_json({"rows": [res.to_json() for res in results]})
-    else:
-        print(report.sweep_text(results, data))
-    return 0
-
-
-def cmd_svd(args) -> int:
-    if args.count < 1:
-        raise IdentError(f"--count must be at least 1, got {args.count}")
-    data = _data(args.file, args.start, args.duration)
-    q = args.block_rows or default_block_rows(20)
-    y = preprocess(data.u, data.y, data.dt, _options(args, data)).y
-    values = singular_values(data.u, y, q, args.count)
-    if args.plot:
-        from .plots import plot_singular_values
-
-        plot_singular_values(values, args.plot, args.count,
-                             f"{Path(args.file).name}: first {args.count} singular values, q = {q}")
-    if args.json:
-        _emit_json({"block_rows": q, "samples": data.samples,
-                    "singular_values": [float(v) for v in values[: args.count]]})
-    else:
-        print(report.svd_text(values[: args.count], q, data))
-        if args.plot:
-            print(f"plot written to {args.plot}")
-    return 0
-
-
-def _fit_window(model: Model, args) -> tuple[float | None, float | None]:
-    """The window the model was fitted on, unless --start/--duration override it."""
-    src = model.source
-    start = args.start if args.start is not None else src.get("start")
-    duration = args.duration if args.duration is not None else src.get("duration")
-    if args.start is not None and args.duration is None:
-        duration = None
-    return start, duration
-
-
-def cmd_modes(args) -> int:
-    model = load_model(args.model)
-    data = _data(args.data, *_fit_window(model, args))
-    table = mode_table(model, data.u, stabilize=args.stabilize)
-    if args.json:
-        _emit_json(table.to_json())
-    else:
-        print(report.modes_text(table, model))
-    return 0
-
-
-def cmd_reduce(args) -> int:
-    if (args.keep is None) == (args.by is None):
-        raise IdentError("give either --keep LABELS or --by mrm|msv with --order N")
-    if args.by is not None and args.order is None:
-        raise OrderError("--by needs --order N (the reduced order)")
-    model = load_model(args.model)
-    data = _data(args.data, *_fit_window(model, args))
-    keep = parse_labels(args.keep) if args.keep is not None else None
-    red = reduce_model(model, data.u, data.y, keep=keep, by=args.by, order=args.order,
-                       update=args.update, stabilize=args.stabilize)
-    if args.out:
-        save_model(red.model, args.out)
-    if args.plot:
-        from .plots import plot_outputs
-
-        scales = red.scales
-        plot_outputs(data.t, red.y / scales, [(f"{name} (n = {order})", v.y_hat / scales)
-                                              for name, order, v in red.rows], args.plot,
-                     names=model.outputs, title=f"{Path(args.data).name}: kept "
-                                                f"{', '.join(red.kept)}")
-    if args.json:
-        _emit_json(red.to_json())
-    else:
-        print(report.reduce_text(red, model))
-        if args.out:
-            print(f"model written to {args.out}")
-    return 0
-
-
-def cmd_validate(args) -> int:
-    model = load_model(args.model)
-    data = _data(args.data, args.start, args.duration)
-    options = PreprocessOptions.off() if args.no_preprocess else recorded_options(model)
-    result, prep = validate_model(model, data.u, data.y, options=options)
-    if args.plot:
-        from .plots import plot_outputs
-
-        src = model.source
-        split = None
-        if src.get("duration") and abs(float(src.get("start") or 0.0) - data.start) < data.dt:
-            end = float(src.get("start") or 0.0) + float(src["duration"])
-            split = end if data.start < end < data.start + data.duration else None
-        plot_outputs(data.t, prep.volts, [(f"model (n = {model.n})", result.y_hat)], args.plot,
-                     names=model.outputs, split=split, title=Path(args.data).name)
-    if args.json:
-        _emit_json(result.to_json())
-    else:
-        print(report.validate_text(result, model, data))
-        if args.plot:
-            print(f"plot written to {args.plot}")
-    return 0
-
-
-def cmd_bode(args) -> int:
-    models = [(f"{Path(p).stem} (n = {m.n})", m) for p, m in
-              ((p, load_model(p)) for p in args.models)]
-    outputs = {m.outputs for _, m in models}
-    if len(outputs) > 1:
-        raise IdentError("the models have different outputs; plot them separately")
-    from .plots import plot_bode
-
-    plot_bode(models, args.plot)
-    print(f"plot written to {args.plot}")
-    return 0
-
-
-# -- parser ----------------------------------------------------------------------------
-
-
-def _window_args(p: argparse.ArgumentParser, what: str) -> None:
-    p.add_argument("--start", type=float, default=None, metavar="S",
+def _data_args(p: argparse.ArgumentParser, what: str, model: bool = False) -> None:
+    g = p.add_argument_group("data" + (" (default: as the model's fit read them)" if model
+                                       else ""))
+    g.add_argument("--inputs", "--input", dest="inputs", metavar="COLS", default=None,
+                   help="input columns, comma-separated (names or 0-based numbers)")
+    g.add_argument("--outputs", "--output", dest="outputs", metavar="COLS", default=None,
+                   help="output columns (default: the other columns)")
+    g.add_argument("--time", metavar="COL", default=None,
+                   help="the time column (t, time, time_s, ... are found by themselves)")
+    g.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="sample rate in Hz (overrides the file's)" +
+                        ("; default: the file's, else the model's" if model else ""))
+    g.add_argument("--start", type=float, default=None, metavar="S",
                    help=f"window start in seconds from the first sample ({what})")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    g.add_argument("--duration", type=float, default=None, metavar="S",
                    help="window length in seconds (default: to the end)")
 
 
 def _prep_args(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("preprocessing (paper section 6; all on by default)")
-    g.add_argument("--no-preprocess", action="store_true", help="turn every step off")
-    g.add_argument("--no-filter", action="store_true", help="no 50 Hz Butterworth low-pass")
+    g = p.add_argument_group("preprocessing")
+    g.add_argument("--preprocess", choices=PRESETS, default=None,
+                   help="paper: the paper's section 6 steps (the default for rig recordings); "
+                        "none (the default for other files); detrend: remove a straight line "
+                        "from every input and output; mean: remove their means")
+    g.add_argument("--no-preprocess", action="store_true", help="the same as --preprocess none")
+    g.add_argument("--no-filter", action="store_true", help="paper: no 50 Hz low-pass")
     g.add_argument("--filter-mode", choices=("zero-phase", "causal"), default="zero-phase",
-                   help="forward-backward (default) or forward-only filtering")
+                   help="paper: forward-backward (default) or forward-only filtering")
     g.add_argument("--cutoff", type=float, default=50.0, metavar="HZ",
-                   help="low-pass cut-off (default 50)")
-    g.add_argument("--no-bias", action="store_true", help="keep the sensor offsets")
+                   help="paper: low-pass cut-off (default 50)")
+    g.add_argument("--no-bias", action="store_true", help="paper: keep the sensor offsets")
     g.add_argument("--no-zero-mean", action="store_true",
-                   help="do not make the strain outputs zero mean")
-    g.add_argument("--no-zero-initial", action="store_true", help="do not force y(1) = 0")
+                   help="paper: do not make the strain outputs zero mean")
+    g.add_argument("--no-zero-initial", action="store_true",
+                   help="paper: do not force y(1) = 0")
     g.add_argument("--no-scale", action="store_true",
-                   help="do not scale the outputs to the input's peak")
+                   help="paper: do not scale the outputs to the input's peak")
+
+
+def _model_prep_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("preprocessing (default: the model's recorded preprocessing)")
+    g.add_argument("--preprocess", choices=PRESETS, default=None,
+                   help="preprocess the data by this preset instead")
+    g.add_argument("--no-preprocess", action="store_true",
+                   help="use the raw data (the same as --preprocess none)")
+
+
+def _x0_args(p: argparse.ArgumentParser, default: str | None, what: str) -> None:
+    p.add_argument("--x0", choices=("zero", "estimate"), default=default,
+                   help=f"initial state: zero (at rest) or estimated by least squares {what}")
+
+
+def _tolerance_args(g) -> None:
+    g.add_argument("--freq-tol", type=float, default=0.01, metavar="R",
+                   help="largest relative frequency change between orders (default 0.01)")
+    g.add_argument("--damping-tol", type=float, default=0.05, metavar="R",
+                   help="largest relative damping change between orders (default 0.05)")
+    g.add_argument("--mac", type=float, default=0.95, metavar="V",
+                   help="smallest MAC of the mode shapes between orders (default 0.95)")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -281,84 +136,124 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"ident: {_sentence(message)} See '{self.prog} --help'.\n")
 
 
+def _add(sub, name: str, help_text: str, func, **kwargs) -> argparse.ArgumentParser:
+    p = sub.add_parser(name, help=help_text, description=help_text + ". " + DATA_HELP,
+                       **kwargs)
+    p.set_defaults(func=func)
+    return p
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``ident`` argument parser."""
     parser = _Parser(
         prog="ident",
-        description="Offline identification of the flexible manipulator: ORSE, modal "
-                    "ranking (MRM), reduction and least-squares updating.")
+        description="Offline system identification: ORSE subspace fits, stabilisation "
+                    "diagrams, modal ranking (MRM), reduction and least-squares updating, "
+                    "for the flexible manipulator's recordings and for anyone's data files.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("fit", help="identify a model of order N (ORSE)")
-    p.add_argument("file", help="recording (.mcap) or .npz with u, y, dt")
+    p = _add(sub, "fit", "identify a model of order N (ORSE)", commands.cmd_fit)
+    p.add_argument("file", help="the data file")
     p.add_argument("--order", type=int, required=True, metavar="N")
     p.add_argument("--block-rows", type=int, default=None, metavar="Q",
-                   help="Hankel block rows, greater than N (default 5N)")
-    _window_args(p, "default 0")
+                   help="Hankel block rows, greater than N (default 5N, the paper's)")
+    _x0_args(p, "zero", "jointly with B (and D)")
+    p.add_argument("--feedthrough", action="store_true",
+                   help="estimate the direct term D (default D = 0, as on the rig)")
+    _data_args(p, "default 0")
     _prep_args(p)
     p.add_argument("--out", metavar="MODEL.json", help="write the model file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(func=cmd_fit)
 
-    p = sub.add_parser("sweep", help="fit a range of orders (Tables 2-4)")
+    p = _add(sub, "sweep", "fit a range of orders (Tables 2-4)", commands.cmd_sweep)
     p.add_argument("file")
     p.add_argument("--orders", required=True, metavar="LIST", help="e.g. 13-20 or 13,15,17")
-    p.add_argument("--block-rows", type=int, default=None, metavar="Q",
-                   help="one Q for every order (faster: one decomposition); default 5n per order")
-    _window_args(p, "default 0")
+    p.add_argument("--block-rows", type=_block_rows, default=None, metavar="Q|5n",
+                   help=SWEEP_BLOCK_ROWS_HELP)
+    _x0_args(p, "zero", "jointly with B (and D)")
+    p.add_argument("--feedthrough", action="store_true", help="estimate the direct term D")
+    _data_args(p, "default 0")
     _prep_args(p)
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=cmd_sweep)
 
-    p = sub.add_parser("svd", help="singular values of YY'-YU'(UU')+UY' (Figure 4)")
+    p = _add(sub, "svd", "singular values of YY'-YU'(UU')+UY' (Figure 4)", commands.cmd_svd)
     p.add_argument("file")
     p.add_argument("--block-rows", type=int, default=None, metavar="Q", help="default 100")
     p.add_argument("--count", type=int, default=50, metavar="N", help="how many (default 50)")
     p.add_argument("--plot", metavar="PNG")
-    _window_args(p, "default 0")
+    _data_args(p, "default 0")
     _prep_args(p)
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=cmd_svd)
 
-    p = sub.add_parser("modes", help="MRM and MSV of every mode (Tables 5, 7, 9)")
+    p = _add(sub, "stabilization", "stabilisation diagram: the poles of every order, which "
+             "stay put, and the physical poles", commands.cmd_stabilization,
+             aliases=["stabilisation"])
+    p.add_argument("file")
+    p.add_argument("--orders", required=True, metavar="LIST", help="e.g. 4-40")
+    p.add_argument("--block-rows", type=int, default=None, metavar="Q",
+                   help="one q for all orders (one R, one decomposition); default 5 x the "
+                        "largest order")
+    g = p.add_argument_group("stability")
+    _tolerance_args(g)
+    g.add_argument("--min-count", type=int, default=None, metavar="N",
+                   help="orders at which a physical pole is stable (default half the orders, "
+                        "at least 3)")
+    p.add_argument("--plot", metavar="PNG", help="the diagram: frequency against order")
+    _data_args(p, "default 0")
+    _prep_args(p)
+    p.add_argument("--json", action="store_true")
+
+    p = _add(sub, "modes", "MRM and MSV of every mode (Tables 5, 7, 9)", commands.cmd_modes)
     p.add_argument("model", metavar="MODEL.json")
     p.add_argument("--data", required=True, metavar="FILE", help="the identification data")
-    _window_args(p, "default: the model's fit window")
     p.add_argument("--stabilize", action="store_true",
                    help="set an unstable real eigenvalue to 1 and reflect unstable pairs first")
+    _data_args(p, "default: the model's fit window", model=True)
+    _model_prep_args(p)
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=cmd_modes)
 
-    p = sub.add_parser("reduce", help="keep modes, update B or C (Tables 6, 8, 10)")
+    p = _add(sub, "reduce", "keep modes, update B or C (Tables 6, 8, 10)", commands.cmd_reduce)
     p.add_argument("model", metavar="MODEL.json")
     p.add_argument("--data", required=True, metavar="FILE")
     p.add_argument("--keep", metavar="LABELS", help="e.g. 1/2,7/8,9/10,13")
-    p.add_argument("--by", choices=("mrm", "msv"), help="rank the modes instead")
-    p.add_argument("--order", type=int, metavar="N", help="reduced order for --by")
+    p.add_argument("--by", choices=("mrm", "msv", "auto"),
+                   help="rank the modes (with --order), or auto: keep the modes stable across "
+                        "orders of a stabilisation diagram and significant by MRM")
+    p.add_argument("--order", type=int, metavar="N", help="reduced order for --by mrm|msv")
     p.add_argument("--update", choices=("B", "C", "none"), default="B",
                    help="least-squares update of the input (default) or output matrix")
     p.add_argument("--stabilize", action="store_true",
                    help="set an unstable real eigenvalue to 1 and reflect unstable pairs first")
-    _window_args(p, "default: the model's fit window")
+    _x0_args(p, None, "(default: as the model's fit)")
+    g = p.add_argument_group("--by auto")
+    _tolerance_args(g)
+    g.add_argument("--min-fraction", type=float, default=0.5, metavar="R",
+                   help="share of the diagram's orders at which a kept mode is stable "
+                        "(default 0.5)")
+    g.add_argument("--mrm-share", type=float, default=0.01, metavar="R",
+                   help="smallest MRM kept, as a share of the largest (default 0.01)")
+    g.add_argument("--max-order", type=int, default=None, metavar="N",
+                   help="highest order of the diagram (default twice the model's)")
+    _data_args(p, "default: the model's fit window", model=True)
+    _model_prep_args(p)
     p.add_argument("--out", metavar="MODEL.json")
     p.add_argument("--plot", metavar="PNG", help="measured against the three models (Figure 11)")
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=cmd_reduce)
 
-    p = sub.add_parser("validate", help="prediction errors on data (projection, matching)")
+    p = _add(sub, "validate", "prediction errors and fit percent on data (projection, "
+             "matching)", commands.cmd_validate)
     p.add_argument("model", metavar="MODEL.json")
     p.add_argument("--data", required=True, metavar="FILE")
-    _window_args(p, "default 0; default duration: the whole file")
-    p.add_argument("--no-preprocess", action="store_true",
-                   help="compare with the raw data instead of the fit's preprocessing")
+    _x0_args(p, "zero", "on these data")
+    _data_args(p, "default 0; default duration: the whole file", model=True)
+    _model_prep_args(p)
     p.add_argument("--plot", metavar="PNG", help="measured against simulated outputs")
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("bode", help="frequency responses of models (Figure 12)")
     p.add_argument("models", nargs="+", metavar="MODEL.json")
     p.add_argument("--plot", required=True, metavar="PNG")
-    p.set_defaults(func=cmd_bode)
+    p.set_defaults(func=commands.cmd_bode)
     return parser
 
 

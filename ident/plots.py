@@ -4,6 +4,9 @@
 * :func:`plot_outputs` - measured against simulated outputs (Figures 5-11), with a
   line where the identification window ends (data projection).
 * :func:`plot_bode` - frequency responses of several models (Figure 12).
+* :func:`plot_stabilization` - the stabilisation diagram as modal analysts draw it:
+  frequency across, model order up, a symbol per stability class, the outputs'
+  spectrum behind and the physical poles marked.
 
 Figures are built on :class:`matplotlib.figure.Figure` directly (no pyplot state),
 so plotting never opens a window or leaks figures.
@@ -91,41 +94,119 @@ def plot_outputs(t: np.ndarray, y: np.ndarray, simulated: Sequence[tuple[str, np
 
 
 def plot_bode(models: Sequence[tuple[str, object]], path: str | Path,
-              freqs_hz: np.ndarray | None = None, input_index: int = 0) -> None:
-    """Magnitude and phase per output of several models (the paper's Figure 12).
+              freqs_hz: np.ndarray | None = None, input_index: int | None = None) -> None:
+    """Magnitude and phase per output and input of several models (the paper's Figure 12).
 
     Parameters
     ----------
     models : sequence of (label, Model)
-        Models with the same outputs.
+        Models with the same inputs and outputs.
     freqs_hz : ndarray, optional
-        Frequencies; log-spaced from 0.05 Hz to the Nyquist frequency by default.
-    input_index : int
-        Which input's responses to draw.
+        Frequencies; log-spaced from Nyquist / 3000 (0.05 Hz on the rig) to the
+        Nyquist frequency by default.
+    input_index : int, optional
+        Draw only this input's responses (every input-output pair by default).
     """
     if not models:
         raise IdentError("no models to plot")
     first = models[0][1]
-    m = first.C.shape[0]
+    m, r = first.C.shape[0], first.B.shape[1]
     names = getattr(first, "outputs", ())
-    fig, axes = _figure(m, 2, size=(10.0, 2.4 * m + 0.6))
+    in_names = getattr(first, "inputs", ())
+    inputs = range(r) if input_index is None else [input_index]
+    rows = [(i, j) for j in inputs for i in range(m)]
+    fig, axes = _figure(len(rows), 2, size=(10.0, 2.4 * len(rows) + 0.6))
     for label, model in models:
         nyquist = 0.5 / model.dt
-        f = freqs_hz if freqs_hz is not None else np.logspace(np.log10(0.05),
+        f = freqs_hz if freqs_hz is not None else np.logspace(np.log10(nyquist / 3000),
                                                                np.log10(0.999 * nyquist), 600)
-        h = frequency_response(model, f)[:, :, input_index]
-        for i in range(min(m, h.shape[1])):
-            mag = 20 * np.log10(np.maximum(np.abs(h[:, i]), 1e-300))
-            axes[i, 0].semilogx(f, mag, label=label)
-            phase = np.degrees(np.unwrap(np.angle(h[:, i])))
+        h = frequency_response(model, f)
+        for row, (i, j) in enumerate(rows):
+            mag = 20 * np.log10(np.maximum(np.abs(h[:, i, j]), 1e-300))
+            axes[row, 0].semilogx(f, mag, label=label)
+            phase = np.degrees(np.unwrap(np.angle(h[:, i, j])))
             phase -= 360.0 * np.round(phase[0] / 360.0)  # start within +-180 degrees
-            axes[i, 1].semilogx(f, phase, label=label)
-    for i in range(m):
-        axes[i, 0].set_ylabel(f"{names[i] if i < len(names) else f'y{i + 1}'} (dB)")
-        axes[i, 1].set_ylabel("phase (deg)")
-        for ax in axes[i]:
+            axes[row, 1].semilogx(f, phase, label=label)
+    for row, (i, j) in enumerate(rows):
+        name = names[i] if i < len(names) else f"y{i + 1}"
+        if r > 1:
+            name += f" / {in_names[j] if j < len(in_names) else f'u{j + 1}'}"
+        axes[row, 0].set_ylabel(f"{name} (dB)")
+        axes[row, 1].set_ylabel("phase (deg)")
+        for ax in axes[row]:
             ax.grid(True, which="both", alpha=0.3)
     axes[0, 0].legend(fontsize="small")
     axes[-1, 0].set_xlabel("frequency (Hz)")
     axes[-1, 1].set_xlabel("frequency (Hz)")
+    _save(fig, path)
+
+
+#: marker, colour and legend text of each stability class
+_CLASS_STYLE = {
+    "new": (".", "0.6", "new pole"),
+    "frequency": ("$f$", "tab:blue", "stable frequency"),
+    "damping": ("$d$", "tab:orange", "stable frequency, damping"),
+    "shape": ("$v$", "tab:green", "stable frequency, mode shape"),
+    "stable": ("o", "tab:red", "stable frequency, damping, shape"),
+}
+
+
+def output_spectrum(y: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Welch power spectral density of the outputs, each normalised to its peak, summed."""
+    import scipy.signal
+
+    y = np.asarray(y, dtype=float)
+    y = y[:, None] if y.ndim == 1 else y
+    nper = int(min(y.shape[0], max(64, 2 ** int(np.log2(max(y.shape[0] // 4, 1))))))
+    f, p = scipy.signal.welch(y, fs=1.0 / dt, nperseg=nper, axis=0)
+    peak = p.max(axis=0)
+    p = p / np.where(peak > 0, peak, 1.0)
+    return f, p.sum(axis=1)
+
+
+def plot_stabilization(diagram, path: str | Path, y: np.ndarray | None = None,
+                       title: str = "", max_freq_hz: float | None = None) -> None:
+    """The stabilisation diagram: frequency (x) against model order (y), symbols by class.
+
+    Parameters
+    ----------
+    diagram : StabilizationDiagram
+    path : str or Path
+        PNG file to write.
+    y : ndarray, shape (K, m), optional
+        The outputs the diagram came from: their spectrum is drawn behind (log scale,
+        right axis). Without them the leading singular values are drawn instead.
+    title : str
+    max_freq_hz : float, optional
+        Right end of the frequency axis (the Nyquist frequency by default).
+    """
+    fig, axes = _figure(1, size=(10.0, 6.0))
+    ax = axes[0, 0]
+    back = ax.twinx()
+    if y is not None:
+        f, p = output_spectrum(y, diagram.dt)
+        back.semilogy(f, np.where(p > 0, p, np.nan), color="0.75", linewidth=1.0)
+        back.set_ylabel("output spectrum (normalised)")
+    else:
+        sv = np.asarray(diagram.singular_values, dtype=float)[:max(diagram.orders)]
+        back.semilogy(np.linspace(0, 0.5 / diagram.dt, len(sv)), sv, color="0.75")
+        back.set_ylabel("singular values of R (by index)")
+    ax.set_zorder(back.get_zorder() + 1)  # the poles above the spectrum
+    ax.patch.set_visible(False)
+    for c in diagram.clusters:
+        ax.axvline(c.freq_hz, color="tab:red", linewidth=0.6, alpha=0.5, linestyle="--")
+    for cls, (marker, colour, text) in _CLASS_STYLE.items():
+        pts = [(p.freq_hz, p.order) for poles in diagram.poles for p in poles if p.cls == cls]
+        if pts:
+            fx, oy = zip(*pts, strict=True)
+            ax.scatter(fx, oy, s=14 if cls == "new" else 30, marker=marker,
+                       facecolors="none" if cls == "stable" else colour, edgecolors=colour,
+                       linewidths=0.8, label=text)
+    ax.set_xlim(0.0, max_freq_hz or 0.5 / diagram.dt)
+    ax.set_ylim(min(diagram.orders) - 1, max(diagram.orders) + 1)
+    ax.set_xlabel("frequency (Hz)")
+    ax.set_ylabel("model order")
+    ax.grid(True, alpha=0.25)
+    ax.legend(loc="upper right", fontsize="small", framealpha=0.9)
+    ax.set_title(title or "Stabilisation diagram (dashed: physical poles)")
     _save(fig, path)

@@ -9,6 +9,7 @@ import numpy as np
 from .data import Dataset
 from .fit import FitResult
 from .model import Model
+from .stabilization import StabilizationDiagram
 from .validate import Validation
 from .workflow import ModeTable, Reduction
 
@@ -58,9 +59,17 @@ def mode_lines(res: FitResult) -> list[str]:
 
 def fit_text(res: FitResult, data: Dataset) -> str:
     """``ident fit`` output."""
+    src = res.model.source
+    extras = [what for what, on in (("D estimated", src.get("estimate_d")),
+                                    ("initial state estimated", src.get("estimate_x0"))) if on]
+    prep = res.prep.options.preset if res.prep.options.enabled else "none"
     lines = [f"ORSE model: order {res.order}, block rows {res.block_rows}, {_window(data)}",
-             "prediction-error ratios (eq 40, preprocessed data):"]
-    lines += _deltas(res.model.outputs, res.delta, res.delta_mean)
+             f"sample rate {1 / data.dt:g} Hz; preprocessing {prep}"
+             + "".join(f"; {e}" for e in extras),
+             "prediction-error ratios (eq 40, preprocessed data) and fit percent:"]
+    lines += [f"  {name:<16}{_num(float(d))}{_num(float(f), 9, 2)}" for name, d, f in
+              zip(res.model.outputs, res.delta, res.validation.fit_percent, strict=True)]
+    lines.append(f"  {'mean':<16}{_num(res.delta_mean)}")
     lines.append(f"real eigenvalues / stable: {_stability(res)}")
     lines += mode_lines(res)
     sv = ", ".join(f"{v:.4g}" for v in res.singular_values[: min(len(res.singular_values),
@@ -120,6 +129,34 @@ def reduce_text(red: Reduction, model: Model) -> str:
     for name, order, v in red.rows:
         cells = "".join(_num(float(d), 9) for d in v.delta)
         lines.append(f"  {name:<10}{order:>4}{cells}{_num(v.delta_mean, 9)}")
+    if red.reasons:
+        lines.append("modes:")
+        lines += [f"  {r.label:<7}{_num(r.freq_hz, 9, 3)} Hz  {r.why}" for r in red.reasons]
+    return "\n".join(lines)
+
+
+_SYMBOL = {"new": ".", "frequency": "f", "damping": "d", "shape": "v", "stable": "s"}
+
+
+def stabilization_text(sd: StabilizationDiagram, data: Dataset) -> str:
+    """``ident stabilization`` output: the physical poles, then the diagram row by row."""
+    tol = sd.tolerances
+    lines = [f"stabilisation diagram, orders {sd.orders[0]}-{sd.orders[-1]}, block rows "
+             f"{sd.block_rows}, {_window(data)}",
+             f"stable: frequency within {100 * tol.freq:g}%, damping within "
+             f"{100 * tol.damping:g}%, MAC above {tol.mac:g} from one order to the next; "
+             f"physical: stable at {sd.min_count} or more orders",
+             f"physical poles ({len(sd.clusters)}):",
+             f"  {'f (Hz)':>10}{'zeta':>9}{'kind':>6}{'orders':>8}"]
+    for c in sd.clusters:
+        lines.append(f"  {_num(c.freq_hz, 10, 3)}{_num(c.zeta, 9)}"
+                     f"{'real' if c.is_real else 'pair':>6}{c.count:>8}")
+    lines.append("poles by order (f Hz and class: . new, f frequency, d and damping, v and "
+                 "shape, s stable; * physical):")
+    for n, poles in zip(sd.orders, sd.poles, strict=True):
+        cells = " ".join(f"{p.freq_hz:.4g}{_SYMBOL[p.cls]}{'*' if p.cluster is not None else ''}"
+                         for p in poles)
+        lines.append(f"  {n:>4}  {cells}")
     return "\n".join(lines)
 
 

@@ -22,12 +22,17 @@ the previous order and classed:
 ``stable``
     all three.
 
+A real pole has no oscillation frequency: its one parameter is a decay rate
+(its "natural frequency" ``|ln lambda| / (2 pi dt)``, with damping 1), which data
+determine about as well as a pair's decay rate ``zeta omega``, not as well as an
+oscillation frequency. So a real pole's rate is held to the damping tolerance, and
+its damping test is vacuous; its mode shape is tested as a pair's.
+
 The stable poles are then clustered across orders (a cluster holds at most one
 pole per order; a pole joins the cluster whose latest member it matches within
 the same tolerances), and a cluster stable at ``min_count`` or more orders is a
-physical pole. The damping test is vacuous for real poles (their "damping" is 1);
-frequency and natural frequency follow the paper, ``lambda = exp((-zeta + j sqrt(1 -
-zeta^2)) 2 pi f dt)``.
+physical pole. Frequency and damping follow the paper, ``lambda = exp((-zeta + j
+sqrt(1 - zeta^2)) 2 pi f dt)``.
 """
 
 from __future__ import annotations
@@ -236,12 +241,24 @@ def _order_poles(vectors: np.ndarray, order: int, m: int, dt: float) -> list[Pol
     return poles
 
 
+def freq_distance(f1: float, f2: float) -> float:
+    """Relative difference of two natural frequencies (or decay rates)."""
+    return abs(f1 - f2) / max(f1, f2, 1e-300)
+
+
+def freq_tolerance(is_real: bool, tol: Tolerances) -> float:
+    """The frequency tolerance of a pair, the damping tolerance of a real pole's rate."""
+    return tol.damping if is_real else tol.freq
+
+
 def _matches(p: Pole, q: Pole, tol: Tolerances) -> tuple[bool, bool, float]:
-    """(frequency ok, damping ok, MAC) of pole ``p`` against pole ``q``."""
-    scale = max(p.freq_hz, q.freq_hz, 1e-300)
-    okf = abs(p.freq_hz - q.freq_hz) <= tol.freq * scale
-    okz = abs(p.zeta - q.zeta) <= tol.damping * max(abs(p.zeta), abs(q.zeta), 1e-300)
-    return okf, okz, mac(p.shape, q.shape)
+    """(frequency ok, damping ok, MAC) of pole ``p`` against pole ``q`` of the same kind."""
+    okf = freq_distance(p.freq_hz, q.freq_hz) <= freq_tolerance(p.is_real, tol)
+    if p.is_real:
+        okz = np.sign(p.zeta) == np.sign(q.zeta)  # both decaying or both growing
+    else:
+        okz = abs(p.zeta - q.zeta) <= tol.damping * max(abs(p.zeta), abs(q.zeta), 1e-300)
+    return bool(okf), bool(okz), mac(p.shape, q.shape)
 
 
 def classify(current: list[Pole], previous: list[Pole], tol: Tolerances) -> list[Pole]:
@@ -250,14 +267,13 @@ def classify(current: list[Pole], previous: list[Pole], tol: Tolerances) -> list
     for i, p in enumerate(current):
         for j, q in enumerate(previous):
             if p.is_real == q.is_real:
-                pairs.append((abs(p.freq_hz - q.freq_hz) / max(p.freq_hz, q.freq_hz, 1e-300),
-                              i, j))
+                pairs.append((freq_distance(p.freq_hz, q.freq_hz), i, j))
     pairs.sort()
     taken_i: set[int] = set()
     taken_j: set[int] = set()
     out = list(current)
     for dist, i, j in pairs:
-        if i in taken_i or j in taken_j or dist > tol.freq:
+        if i in taken_i or j in taken_j or dist > freq_tolerance(current[i].is_real, tol):
             continue
         taken_i.add(i)
         taken_j.add(j)
@@ -287,7 +303,7 @@ def _cluster(poles: Sequence[Sequence[Pole]], tol: Tolerances, min_count: int
                 if last.is_real != p.is_real:
                     continue
                 okf, okz, value = _matches(p, last, tol)
-                d = abs(p.freq_hz - last.freq_hz) / max(p.freq_hz, last.freq_hz, 1e-300)
+                d = freq_distance(p.freq_hz, last.freq_hz)
                 if okf and okz and value >= tol.mac and d < best_d:
                     best, best_d = g, d
             if best is None:

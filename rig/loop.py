@@ -184,7 +184,10 @@ def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
             except BackendError as exc:
                 res.trip = Trip("read-error", f"sensor read failed at t = {tick / rate_hz:.3f} s "
                                               f"({exc})")
-                write(0.0)
+                try:
+                    write(0.0)
+                except BackendError:
+                    pass  # a dead device: _zero() below tries again and reports it
                 break
             a0, a1, a2, a3 = y.tolist()
             if trip is None:

@@ -316,6 +316,15 @@ def test_rig_refuses_malformed_configs(capsys, tmp_path, text, message):
     assert message in rig(capsys, "sim", "modes", "--config", cfg)
 
 
+def test_an_output_path_that_cannot_be_created_is_one_sentence(capsys, files, tmp_path):
+    line = rig(capsys, "run", "open-loop", "--level", "1", "--duration", "1",
+               "--out", files["good"] / "x.mcap")
+    assert f"Cannot create the directory {files['good']}" in line
+    line = rig(capsys, "run", "open-loop", "--level", "1", "--duration", "1",
+               "--out", files["directory"])
+    assert f"Cannot create the recording {files['directory']}" in line
+
+
 def test_unavailable_backends_say_what_is_missing(capsys, tmp_path):
     line = rig(capsys, "run", "open-loop", "--level", "1", "--duration", "1", "--backend",
                "nidaqmx", "--out", tmp_path / "never.mcap")
@@ -366,7 +375,7 @@ damage = st.tuples(
 )
 
 
-@settings(max_examples=25, deadline=None,
+@settings(max_examples=60, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(case=damage)
 def test_damaged_recordings_through_rig_info_and_ident_fit(capsys, tmp_path, case):

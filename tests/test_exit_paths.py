@@ -10,6 +10,7 @@ outside, as a user at the bench would.
 from __future__ import annotations
 
 import json
+import re
 import os
 import signal
 import subprocess
@@ -149,6 +150,15 @@ def test_a_signal_stops_the_run_at_the_next_tick(capsys, tmp_path, spy, sig):
     assert_valid_and_indexed(out, n)
     # the previous handlers are back once the command returns
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_run_of_any_length_can_start_and_be_stopped(capsys, tmp_path, spy):
+    """A 30-year run reserves no memory up front (it used to ask numpy for 2 TiB)."""
+    out = tmp_path / "long.mcap"
+    spy.on_tick = lambda tick: tick == 50 and os.kill(os.getpid(), signal.SIGINT)
+    code, stdout, _ = rig(capsys, *RUN, "--duration", 1e9, "--out", out)
+    assert code == 130 and re.search(r"recorded 5[01] samples", stdout)
+    assert read_recording(out).complete
 
 
 def test_a_second_sigint_while_closing_is_absorbed(capfd, tmp_path, spy, monkeypatch):

@@ -30,6 +30,12 @@ def model_file(data_file, tmp_path_factory):
     return str(path)
 
 
+def modes_order(modes):
+    """Sort key: a label's position in the model's mode list."""
+    labels = [m["label"] for m in modes]
+    return labels.index
+
+
 def run_json(capsys, argv):
     capsys.readouterr()
     assert main(argv) == 0
@@ -77,14 +83,22 @@ def test_fit_text_and_model_file(capsys, data_file, model_file):
 
 
 def test_sweep_rows_equal_individual_fits(capsys, data_file):
+    # the paper's q = 5n per order, on request
     sweep = run_json(capsys, ["sweep", data_file, "--orders", "10-12", "--duration", "5",
-                              "--json"])
+                              "--block-rows", "5n", "--json"])
     assert list(sweep) == ["rows"] and [r["order"] for r in sweep["rows"]] == [10, 11, 12]
     for row in sweep["rows"]:
         assert list(row) == FIT_KEYS and row["block_rows"] == 5 * row["order"]
         single = run_json(capsys, ["fit", data_file, "--order", str(row["order"]),
                                    "--duration", "5", "--json"])
         assert np.allclose(row["delta"], single["delta"], rtol=1e-8)
+    # by default one q = 5 max(n) for all orders (one R, one decomposition)
+    default = run_json(capsys, ["sweep", data_file, "--orders", "10-12", "--duration", "5",
+                                "--json"])
+    assert [r["block_rows"] for r in default["rows"]] == [60, 60, 60]
+    single = run_json(capsys, ["fit", data_file, "--order", "10", "--block-rows", "60",
+                               "--duration", "5", "--json"])
+    assert np.allclose(default["rows"][0]["delta"], single["delta"], rtol=1e-8)
     shared = run_json(capsys, ["sweep", data_file, "--orders", "10,12", "--block-rows", "60",
                                "--duration", "5", "--json"])
     assert [r["block_rows"] for r in shared["rows"]] == [60, 60]
@@ -122,8 +136,10 @@ def test_reduce_by_label_and_by_rank(capsys, data_file, model_file, tmp_path):
     out = tmp_path / "r.json"
     obj = run_json(capsys, ["reduce", model_file, "--data", data_file, "--keep", keep,
                             "--update", "C", "--out", str(out), "--json"])
-    assert list(obj) == ["kept", "order", "update", "rows"]
+    assert list(obj) == ["kept", "order", "update", "rows", "reasons"]
     assert obj["kept"] == pairs and obj["order"] == 4 and obj["update"] == "C"
+    assert [r["label"] for r in obj["reasons"] if r["kept"]] == sorted(pairs, key=modes_order(
+        modes))
     assert [r["model"] for r in obj["rows"]] == ["original", "reduced", "updated"]
     assert [r["order"] for r in obj["rows"]] == [13, 4, 4]
     assert obj["rows"][2]["delta_mean"] <= obj["rows"][1]["delta_mean"]
@@ -143,7 +159,8 @@ def test_validate_projection_and_plot(capsys, data_file, model_file, tmp_path):
     png = tmp_path / "v.png"
     obj = run_json(capsys, ["validate", model_file, "--data", data_file, "--duration", "10",
                             "--plot", str(png), "--json"])
-    assert list(obj) == ["samples", "delta", "delta_mean"] and obj["samples"] == 3000
+    assert list(obj) == ["samples", "delta", "delta_mean", "fit_percent"]
+    assert obj["samples"] == 3000 and len(obj["fit_percent"]) == 4
     assert obj["delta_mean"] < 0.5
     assert png.read_bytes().startswith(PNG) and png.stat().st_size > 5000
     raw = run_json(capsys, ["validate", model_file, "--data", data_file, "--no-preprocess",
@@ -197,7 +214,7 @@ def test_bad_inputs_end_with_one_sentence_and_exit_2(capsys, data_file, model_fi
           "does not exist")
     fails(capsys, ["svd", data_file, "--plot", str(tmp_path / "no" / "dir" / "x.png")],
           "cannot write the plot")
-    other = tmp_path / "other.txt"
+    other = tmp_path / "other.xyz"
     other.write_text("1 2 3")
     fails(capsys, ["fit", str(other), "--order", "3"], "unknown data file type")
     err = fails(capsys, ["fit", data_file, "--order", "x"])

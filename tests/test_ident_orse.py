@@ -65,10 +65,10 @@ def test_over_parameterised_fit_contains_the_true_modes(exact, noisy):
 def test_sweep_equals_individual_fits(noisy):
     u, y, _ = noisy
     orders = [8, 10, 12]
-    for q in (None, 60):
+    for q in ("5n", 60, None):  # None: one q = 5 max(n) = 60 for all
         rows = orse_sweep(u, y, orders, q)
         for n, row in zip(orders, rows, strict=True):
-            single = orse(u, y, n, q)
+            single = orse(u, y, n, 60 if q is None else None if q == "5n" else q)
             assert row.order == n and row.block_rows == single.block_rows
             assert np.allclose(np.sort_complex(np.linalg.eigvals(row.A)),
                                np.sort_complex(np.linalg.eigvals(single.A)), atol=1e-10)
