@@ -2,10 +2,13 @@
 
 Same data for every tool: the simulator's ``linear`` setting (n = 10 true, r = 1,
 m = 4) driven by the paper's varying square wave (1.5 V), 1 % white output noise
-(:func:`workloads.plant_data`), no preprocessing. Every tool fits n = 10 with the block
+(:func:`workloads.plant_data`). Every tool fits n = 10 with the block
 rows its documentation suggests:
 
-- ``flexrig ORSE``: :func:`ident.fit`, q = 5n = 50 (the paper), preprocessing off;
+- ``flexrig ORSE``: :func:`ident.fit`, q = 5n = 50 (the paper), of the section-6
+  preprocessing only the output scaling (SIPPY scales its channels too); ``flexrig ORSE
+  unscaled`` with every step off (on a long record its near-1 rigid-body pole then
+  lands a little outside the unit circle and the open-loop simulation drifts);
 - ``nfoursid``: ``nfoursid.nfoursid.NFourSID`` (PO-MOESP/N4SID), ``num_block_rows=10``
   (its example), ``system_identification(rank=10)``;
 - ``SIPPY N4SID``, ``SIPPY MOESP``, ``SIPPY CVA``: ``sippy_unipi.system_identification``
@@ -39,20 +42,27 @@ from workloads import DT, delta, plant_data
 ORDER = 10
 SIZES = (1500, 3000, 10_000, 30_000, 100_000, 300_000, 1_080_000)
 QUICK_SIZES = (1500, 3000)
-TOOLS = ("flexrig ORSE", "nfoursid", "SIPPY N4SID", "SIPPY MOESP", "SIPPY CVA")
+TOOLS = ("flexrig ORSE", "flexrig ORSE unscaled", "nfoursid", "SIPPY N4SID", "SIPPY MOESP",
+         "SIPPY CVA")
 MEM_CAP_MIB = 4096.0
 
 
 # ---- the tools: each returns a fit function (u, y) -> (A, B, C, D) ------------------------------
-def _ours():
-    import ident
+def _ours(scale: bool):
+    def make():
+        import dataclasses
 
-    def fit(u, y):
-        res = ident.fit(u, y, DT, ORDER, 5 * ORDER,
-                        preprocess_options=ident.PreprocessOptions.off())
-        m = res.model
-        return m.A, m.B, m.C, m.D
-    return fit, f"ident.fit n={ORDER} q={5 * ORDER}, preprocessing off"
+        import ident
+
+        options = dataclasses.replace(ident.PreprocessOptions.off(), scale=scale)
+
+        def fit(u, y):
+            m = ident.fit(u, y, DT, ORDER, 5 * ORDER, preprocess_options=options).model
+            return m.A, m.B, m.C, m.D
+        what = ("only the paper's output scaling on (C unscaled after)" if scale else
+                "every preprocessing step off")
+        return fit, f"ident.fit n={ORDER} q={5 * ORDER}, {what}"
+    return make
 
 
 def _nfoursid():
@@ -83,8 +93,9 @@ def _sippy(method: str):
     return make
 
 
-MAKERS = {"flexrig ORSE": _ours, "nfoursid": _nfoursid, "SIPPY N4SID": _sippy("N4SID"),
-          "SIPPY MOESP": _sippy("MOESP"), "SIPPY CVA": _sippy("CVA")}
+MAKERS = {"flexrig ORSE": _ours(True), "flexrig ORSE unscaled": _ours(False),
+          "nfoursid": _nfoursid, "SIPPY N4SID": _sippy("N4SID"), "SIPPY MOESP": _sippy("MOESP"),
+          "SIPPY CVA": _sippy("CVA")}
 
 
 # ---- the worker ---------------------------------------------------------------------------------
@@ -188,11 +199,11 @@ def main(argv=None) -> None:
         if "how" in obj:
             hows[obj["tool"]] = obj["how"]
         elif "time_s" in obj:
-            print(f"   {obj['tool']:<13s} K={obj['K']:>9,}  {fmt(obj['time_s']):>6s} s  "
+            print(f"   {obj['tool']:<21s} K={obj['K']:>9,}  {fmt(obj['time_s']):>6s} s  "
                   f"peak {fmt(obj['peak_rss_mib']):>6s} MiB  delta {fmt(obj['delta_mean'])}",
                   flush=True)
         else:
-            print(f"   {obj.get('tool', '?'):<13s} {obj}", flush=True)
+            print(f"   {obj.get('tool', '?'):<21s} {obj}", flush=True)
 
     for tool in [t.strip() for t in args.tools.split(",") if t.strip()]:
         out = run_worker("bench_peers.py", ["--worker", tool, "--budget", str(args.budget),
@@ -211,11 +222,11 @@ def main(argv=None) -> None:
         for r in (mine[0], mine[-1]) if len(mine) > 1 else (mine[0],):
             base = ours.get(r["K"]) if tool != "flexrig ORSE" else None
             ratio = r["time_s"] / base["time_s"] if base else None
+            text = "" if not ratio else (f"flexrig ORSE {fmt(ratio)}x faster" if ratio >= 1
+                                         else f"flexrig ORSE {fmt(1 / ratio)}x slower")
             rep.add(Figure(f"{tool} fit K={r['K']:,}", r["time_s"], "s",
                            baseline=(f"flexrig ORSE {fmt(base['time_s'])} s" if base else ""),
-                           ratio=ratio,
-                           ratio_text=(f"ours {fmt(ratio)}x faster" if ratio and ratio >= 1
-                                       else f"ours {fmt(1 / ratio)}x slower" if ratio else ""),
+                           ratio=ratio, ratio_text=text,
                            note=f"peak RSS {fmt(r['peak_rss_mib'])} MiB, mean delta "
                                 f"{fmt(r['delta_mean'])}"
                                 + ("; largest K within the budget" if r is mine[-1] and

@@ -20,6 +20,7 @@ import argparse
 import datetime as dt
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -111,12 +112,29 @@ def results_markdown(results: list[dict], quick: bool, started: str, took_s: flo
     return "\n".join(out)
 
 
+def refresh_readme(results: str, readme: Path = BENCH_DIR / "README.md") -> None:
+    """Replace the text between the README's results markers with ``results``."""
+    start, end = "<!-- results:start -->", "<!-- results:end -->"
+    try:
+        text = readme.read_text()
+    except OSError:
+        return
+    if start not in text or end not in text:
+        return
+    body = results.split("\n", 1)[1].lstrip("\n")  # drop results.md's own title
+    body = re.sub(r"(?m)^(#+) ", r"#\1 ", body)  # one level down, under "Latest figures"
+    head, rest = text.split(start, 1)
+    readme.write_text(f"{head}{start}\n{body}\n{end}{rest.split(end, 1)[1]}")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="the ~2 minute version")
     parser.add_argument("--only", help=f"comma-separated subset of {', '.join(BENCHMARKS)}")
     parser.add_argument("--out", default=str(BENCH_DIR / "results.md"),
                         help="markdown file to write (default bench/results.md)")
+    parser.add_argument("--no-readme", action="store_true",
+                        help="do not refresh the copy of the results in bench/README.md")
     args = parser.parse_args(argv)
     names = [n.strip() for n in args.only.split(",")] if args.only else list(BENCHMARKS)
     unknown = [n for n in names if n not in BENCHMARKS]
@@ -136,6 +154,8 @@ def main(argv=None) -> int:
     took = time.perf_counter() - t0
     text = results_markdown(results, args.quick, started, took, load_start, os.getloadavg())
     Path(args.out).write_text(text)
+    if not args.no_readme:
+        refresh_readme(text)
     figures = [Figure(**f) for r in results for f in r["figures"]]
     print(f"== summary ({took:.0f} s; {benchlib.load_line()})")
     for f in figures:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import warnings
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 
 import numpy as np
 
@@ -40,14 +40,14 @@ class Capabilities:
     extra: dict[str, str] = field(default_factory=dict)
 
 
-@dataclass(frozen=True)
-class TickInfo:
+class TickInfo(NamedTuple):
     """What ``wait_tick`` reports about the tick that has just begun.
 
     ``tick`` counts ticks since ``start`` (missed ticks included), ``late_s`` is
     how far after its deadline the tick began, ``missed`` how many ticks were
     skipped since the previous one, and ``wall_time_ns`` the wall-clock time at
-    which this tick's sample was taken (the recording's ``log_time``).
+    which this tick's sample was taken (the recording's ``log_time``). A named
+    tuple rather than a dataclass: one is made every tick, and this is cheaper.
     """
 
     tick: int

@@ -149,8 +149,12 @@ def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
     status_every = max(1, int(round(rate_hz)))
     wall0 = time.perf_counter()
     wait, read, write = backend.wait_tick, backend.read, backend.write
+    perf_ns = time.perf_counter_ns
     sample = recorder.write_sample
     log = recorder.write_log
+    check_tick, check_sample, limit = safety.check_tick, safety.check_sample, safety.limit
+    command = controller.command
+    late_tol = safety.late_tolerance_s
     i = 0
     wall_ns = 0  # wall time of the latest tick (virtual time for a virtual clock)
     next_status = status_every
@@ -168,7 +172,7 @@ def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
                                 f"the {backend.name} backend failed at t = {tick / rate_hz:.3f} s "
                                 f"({exc})")
                 break
-            t0 = time.perf_counter_ns()
+            t0 = perf_ns() if timed else 0
             tick = info.tick
             if tick >= n_ticks:
                 break
@@ -178,7 +182,7 @@ def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
                 log("warning", f"run stopped by {stop.reason} at tick {tick} "
                                f"(t = {tick / rate_hz:.3f} s); 0 V written", log_time_ns=wall_ns)
                 break
-            trip = safety.check_tick(info)
+            trip = check_tick(info)
             try:
                 y = read()
             except BackendError as exc:
@@ -189,11 +193,12 @@ def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
                 except BackendError:
                     pass  # a dead device: _zero() below tries again and reports it
                 break
-            a0, a1, a2, a3 = y.tolist()
+            vals = y.tolist()
+            a0, a1, a2, a3 = vals
             if trip is None:
-                trip = safety.check_sample(y)
-            cmd_raw, ref = controller.command(tick, a0)
-            cmd, event = safety.limit(cmd_raw)
+                trip = check_sample(vals)
+            cmd_raw, ref = command(tick, a0)
+            cmd, event = limit(cmd_raw)
             if event is not None:
                 log("warning", event, log_time_ns=wall_ns)
                 if not math.isfinite(cmd_raw):
@@ -213,8 +218,8 @@ def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
                 starts[i] = t0
             i += 1
             res.last_tick = tick
-            if timed and (info.late_s > safety.late_tolerance_s or info.missed
-                          or time.perf_counter_ns() - t0 > period_ns):
+            if timed and (info.late_s > late_tol or info.missed
+                          or perf_ns() - t0 > period_ns):
                 res.overruns += 1
             if trip is not None:
                 res.trip = trip

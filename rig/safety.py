@@ -11,6 +11,7 @@ loop writes 0 V at once and ends the run with the reason recorded.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -126,21 +127,31 @@ class SafetySupervisor:
             self._late_run = 0
         return None
 
-    def check_sample(self, y: np.ndarray) -> Trip | None:
+    def check_sample(self, y: np.ndarray | Sequence[float]) -> Trip | None:
         angle, speed = float(y[0]), float(y[1])
+        sat = self.saturation_v
+        # fast path, every tick: all four channels finite and inside the input range
+        # (a NaN fails every comparison, so it falls through to the detailed checks)
+        if (-sat < angle < sat and -sat < speed < sat and -sat < y[2] < sat
+                and -sat < y[3] < sat):
+            return self._check_motion(angle, speed)
         for name, v in zip(CHANNELS, y, strict=True):
             if not math.isfinite(v):
                 return Trip("dropout", f"sensor dropout: {name} read {v} (no valid sample)")
             if abs(v) >= self.saturation_v:
                 return Trip("saturation", f"sensor saturation: {name} read {v:+.3f} V, at the "
                                           f"input range limit")
-        if abs(angle) > self.angle_limit_v:
+        return self._check_motion(angle, speed)
+
+    def _check_motion(self, angle: float, speed: float) -> Trip | None:
+        if angle > self.angle_limit_v or angle < -self.angle_limit_v:
             return Trip("soft-limit", f"hub angle {angle:+.3f} V is beyond the soft limit of "
                                       f"+-{self.angle_limit_deg:g} degrees "
                                       f"(+-{self.angle_limit_v:.3f} V)")
         # pot against tach: the motor turning for stuck_after_s while the pot stays put
-        if abs(speed) > self.moving_tach_v:
-            if math.isnan(self._angle_ref) or abs(angle - self._angle_ref) > 2 * LSB_V:
+        if speed > self.moving_tach_v or speed < -self.moving_tach_v:
+            d = angle - self._angle_ref  # NaN before the first reference: not "still"
+            if not (-2 * LSB_V <= d <= 2 * LSB_V):
                 self._angle_ref = angle
                 self._still_ticks = 0
             else:

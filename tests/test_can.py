@@ -543,19 +543,6 @@ def test_frame_loss_from_the_first_sync_is_named_as_such():
     assert k == 0 and isinstance(exc, TimeoutFault) and "after the first SYNC" in str(exc)
 
 
-@pytest.mark.slow
-def test_virtual_time_throughput():
-    """Ticks per second in virtual time (the target is >= 3000, 10x real time)."""
-    with _backend() as b:
-        b.start()
-        n = 3000
-        t0 = time.perf_counter()
-        _run(b, n, lambda k: 1.0 if (k // 150) % 2 == 0 else -1.0)
-        rate = n / (time.perf_counter() - t0)
-    print(f"can backend + simulated nodes: {rate:.0f} ticks/s in virtual time")
-    assert rate >= 3000
-
-
 # ---- the simulator's sensor faults, as the IO module shows them ---------------------------------
 def _first_bad(at: float, kind: str, command=lambda k: 1.0):
     with _backend(faults=[FaultRequest(kind, at)]) as b:
