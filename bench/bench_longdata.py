@@ -29,6 +29,8 @@ import benchlib  # first: pins the BLAS threads before numpy is imported
 import argparse
 import os
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 
@@ -88,6 +90,19 @@ def _one(rows: list[dict]) -> dict:
     return rows[-1]
 
 
+def _cli_fit_s(path: str) -> float:
+    """Wall time of ``ident fit FILE --order 20 --block-rows 100 --json`` from a shell."""
+    cmd = [sys.executable, "-m", "ident", "fit", path, "--order", str(ORDER), "--block-rows",
+           str(Q), "--json"]
+    t0 = time.perf_counter()
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600,
+                          cwd=str(benchlib.ROOT))
+    elapsed = time.perf_counter() - t0
+    if done.returncode != 0:
+        raise SystemExit(f"bench_longdata: ident fit failed: {done.stderr.strip()}")
+    return elapsed
+
+
 def main(argv=None) -> None:
     def extra(p: argparse.ArgumentParser) -> None:
         p.add_argument("--worker", choices=("read-fit", "read-fit-traced", "naive"),
@@ -127,6 +142,7 @@ def main(argv=None) -> None:
         off_s *= HOUR_SAMPLES / off_rows
         off_note = "" if limit is None else f" (timed on the first {off_rows:,} samples, x10)"
 
+        cli_s = _cli_fit_s(path)
         naive = [_one(run_worker("bench_longdata.py", ["--worker", "naive", "--samples", str(k)]))
                  for k in NAIVE_SIZES]
         big = naive[-1]
@@ -151,7 +167,10 @@ def main(argv=None) -> None:
                    ratio=(off_s + naive_fit_s) / med["total_s"],
                    ratio_text=f"{fmt((off_s + naive_fit_s) / med['total_s'])}x faster "
                               "than baseline",
-                   note="interpreter start and imports excluded (about 1-2 s more from a shell)"))
+                   note="interpreter start and imports excluded"))
+    rep.add(Figure("ident fit 1 h CLI, end to end", cli_s, "s",
+                   note="python -m ident fit FILE --order 20 --block-rows 100 --json: "
+                        "interpreter start, imports, read, fit, JSON; for information"))
     r = naive_peak / med["peak_rss_mib"]
     rep.add(Figure("peak RSS, read + fit 1 h", med["peak_rss_mib"], "MiB", GIB_MIB,
                    baseline=f"naive fit ~{fmt(naive_peak)} MiB (extrapolated)", ratio=r,

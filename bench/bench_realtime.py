@@ -25,6 +25,8 @@ import numpy as np
 from benchlib import Figure, Report, fmt
 
 PERIOD_S = 1 / 300
+#: runs tried when one is stopped early (by the watchdog, say, after a stall of the host)
+ATTEMPTS = 2
 
 
 def naive_jitter(seconds: float) -> dict[str, float]:
@@ -42,23 +44,36 @@ def naive_jitter(seconds: float) -> dict[str, float]:
             "max_s": float(err.max())}
 
 
-def run_rig(path: str, seconds: float) -> tuple[dict, str, str]:
-    """Run the realtime loop; return (final status, rig run's line, rig info's text)."""
+def run_rig(path: str, seconds: float) -> tuple[dict, str, str, str]:
+    """Run the realtime loop; return (final status, rig run's line, rig info's text, and
+    why the run stopped early: empty when it ran to the end)."""
     from rig.recording import read_recording
 
     cmd = [sys.executable, "-m", "rig", "run", "open-loop", "--level", "1", "--duration",
            f"{seconds:g}", "--realtime", "--quiet", "--out", path]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 60,
                           cwd=str(benchlib.ROOT))
+    stopped = ""
     if done.returncode != 0:
-        raise SystemExit(f"bench_realtime: rig run failed: {done.stderr.strip()}")
+        # a safety trip (the watchdog on a busy machine, say) still leaves a recording
+        # with its final status: report it rather than fail
+        if done.returncode != 4 or not os.path.exists(path):
+            raise SystemExit(f"bench_realtime: rig run failed: {done.stderr.strip()}")
+        stopped = done.stderr.strip().removeprefix("rig: error: ")
     rec = read_recording(path)
     final = [s for s in rec.statuses if s.get("final")]
     if not final:
         raise SystemExit("bench_realtime: the recording has no final /rig/status")
     info = subprocess.run([sys.executable, "-m", "rig", "info", path], capture_output=True,
                           text=True, timeout=60, cwd=str(benchlib.ROOT))
-    return final[-1], done.stdout.strip(), info.stdout
+    return final[-1], done.stdout.strip(), info.stdout, stopped
+
+
+def _lower(baseline: float, value: float) -> str:
+    if not value or value != value:
+        return ""
+    r = baseline / value
+    return f"{fmt(r)}x lower than baseline" if r >= 1 else f"{fmt(1 / r)}x higher than baseline"
 
 
 def main(argv=None) -> None:
@@ -70,13 +85,24 @@ def main(argv=None) -> None:
     rep = Report("realtime loop jitter", quick=args.quick)
     rep.header()
     load_before = os.getloadavg()[0]
+    earlier: list[str] = []  # why the attempts before the one reported stopped early
     with tempfile.TemporaryDirectory(prefix="flexrig-bench-") as tmp:
-        status, line, info = run_rig(os.path.join(tmp, "rt.mcap"), seconds)
-    base = naive_jitter(min(seconds, 10.0))
+        for attempt in range(ATTEMPTS):
+            status, line, info, stopped = run_rig(os.path.join(tmp, "rt.mcap"), seconds)
+            if not stopped or attempt == ATTEMPTS - 1:
+                break
+            jmax = (status.get("jitter") or {}).get("max_s") or 0.0
+            earlier.append(f"attempt {attempt + 1} stopped after {status.get('samples')} ticks "
+                           f"(jitter max {fmt(jmax * 1e3)} ms): {stopped.split(';')[0]}")
+            print(f"   {earlier[-1]}; trying again", flush=True)
+    base = naive_jitter(min(seconds / 2, 10.0))
     jit = status.get("jitter") or {}
     rt = status.get("realtime", "not reported")
     note = (f"{seconds:g} s at 300 Hz; {rt}; load average {load_before:.2f} when it began"
-            + ("" if load_before < 0.5 else " (not an idle machine)"))
+            + ("" if load_before < 0.5 else " (not an idle machine)")
+            + (f"; RUN STOPPED EARLY after {status.get('samples')} ticks: {stopped}"
+               if stopped else "")
+            + "".join(f"; {e}" for e in earlier))
     info_shows = "p99" in info and "jitter" in info
     for key, label, target in (("p99_s", "p99", 0.5), ("p50_s", "p50", None),
                                ("max_s", "max", None)):
@@ -86,8 +112,7 @@ def main(argv=None) -> None:
         rep.add(Figure(f"--realtime tick jitter {label}", value_ms, "ms", target,
                        baseline=f"time.sleep loop {fmt(b)} ms",
                        ratio=b / value_ms if value_ms else None,
-                       ratio_text=f"{fmt(b / value_ms)}x lower than baseline" if value_ms
-                       else "", note=note if label == "p99" else ""))
+                       ratio_text=_lower(b, value_ms), note=note if label == "p99" else ""))
     rep.add(Figure("--realtime overruns", float(status.get("overruns", float("nan"))), "", None,
                    note=f"late ticks {status.get('late_ticks')}, missed ticks "
                         f"{status.get('missed_ticks')}; rig info shows the jitter: "

@@ -93,11 +93,50 @@ def loop_s(repeat: int, tmp: str) -> float:
         if code != 0:
             raise SystemExit(f"bench_sim: rig run exited with {code}")
 
+    with contextlib.redirect_stdout(io.StringIO()):  # warm-up: the lazy imports of a first run
+        rig_main(["run", "open-loop", "--level", "1.5", "--duration", "2", "--quiet", "--out",
+                  out])
     t = _times(run, repeat)
     n = read_recording(out).n_samples
     if n != TICKS:
         raise SystemExit(f"bench_sim: rig run recorded {n} samples, expected {TICKS}")
     return t
+
+
+class _NullRecorder:
+    def write_sample(self, *fields: float) -> None:
+        pass
+
+    def write_status(self, *args: object, **kw: object) -> None:
+        pass
+
+    def write_log(self, *args: object, **kw: object) -> None:
+        pass
+
+
+def loop_unrecorded_s(repeat: int, ticks: int) -> float | None:
+    """``rig.loop.run_loop`` on the sim backend with a recorder that drops everything:
+    what the loop costs without the recording (a diagnosis; None if the API moved)."""
+    from rig import registry
+    from rig.closed_loop import OpenLoop
+    from rig.config import load_config
+    from rig.loop import StopFlag, run_loop
+    from rig.safety import SafetySupervisor
+    from rig.signals import Excitation, SignalSpec
+
+    config = load_config("sim")
+    cls = registry.backend_class("sim")
+
+    def run() -> None:
+        with cls(config) as b:
+            safety = SafetySupervisor(config, RATE_HZ, output_range_v=10.0, input_range_v=10.0)
+            controller = OpenLoop(Excitation(SignalSpec("varying-square", 1.5)))
+            run_loop(b, controller, safety, _NullRecorder(), n_ticks=ticks, rate_hz=RATE_HZ,
+                     stop=StopFlag())
+    try:
+        return _times(run, repeat)
+    except (TypeError, AttributeError, ImportError):
+        return None
 
 
 def _x(name: str, wall_s: float, rig_s: float, target: float | None, note: str) -> Figure:
@@ -133,18 +172,25 @@ def main(argv=None) -> None:
                    sense=">=", baseline="real time 300 ticks/s", ratio=rate / RATE_HZ,
                    ratio_text=f"{fmt(rate / RATE_HZ)}x real time",
                    note=f"{can_ticks} ticks, {fmt(can / can_ticks * 1e6)} us/tick"))
+    bare = loop_unrecorded_s(repeat, back_ticks)
     per = {k: v / n * 1e6 for k, v, n in (("physics", phys, TICKS), ("backend", back, back_ticks),
                                           ("loop", loop, TICKS))}
-    rep.section("where a tick of `rig run` goes (virtual clock)", "\n".join([
-        "| part | us/tick |", "|---|---|",
-        f"| physics (RigPhysics advance + sensors) | {fmt(per['physics'])} |",
-        f"| sim backend around it (clock, faults, read/write checks) | "
-        f"{fmt(per['backend'] - per['physics'])} |",
-        f"| the loop around the backend (safety, controller, recording, status) | "
-        f"{fmt(per['loop'] - per['backend'])} |",
-        f"| total, whole loop | {fmt(per['loop'])} |",
-        f"| budget for 100x real time | {fmt(1e6 / RATE_HZ / 100)} |",
-    ]))
+    rows = ["| part | us/tick |", "|---|---|",
+            f"| physics (RigPhysics advance + sensors) | {fmt(per['physics'])} |",
+            f"| sim backend around it (clock, faults, read/write checks) | "
+            f"{fmt(per['backend'] - per['physics'])} |"]
+    if bare is not None:
+        per["bare"] = bare / back_ticks * 1e6
+        rows += [f"| the loop around the backend (safety, controller, status) | "
+                 f"{fmt(per['bare'] - per['backend'])} |",
+                 f"| recording (write_sample + the writer thread's share of the GIL) | "
+                 f"{fmt(per['loop'] - per['bare'])} |"]
+    else:
+        rows.append(f"| the loop around the backend (safety, controller, recording) | "
+                    f"{fmt(per['loop'] - per['backend'])} |")
+    rows += [f"| total, whole loop (`rig run`) | {fmt(per['loop'])} |",
+             f"| budget for 100x real time | {fmt(1e6 / RATE_HZ / 100)} |"]
+    rep.section("where a tick of `rig run` goes (virtual clock)", "\n".join(rows))
     rep.save(args.json)
 
 

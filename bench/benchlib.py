@@ -97,7 +97,7 @@ def fmt(x: float | None) -> str:
     if not math.isfinite(x):
         return str(x)
     a = abs(x)
-    if a >= 1000 or a == int(a) and a >= 10:
+    if a >= 1000 or a == int(a):
         return f"{x:,.0f}"
     if a >= 100:
         return f"{x:.0f}"

@@ -3,8 +3,11 @@
 ORSE subspace identification (section 3), the modal form and its labels (eqs
 19-21), mode ranking by MRM (26) and MSV (22), stabilising, reduction (27-29),
 least-squares updating of the reduced input or output matrix (30-39) and
-validation (40), plus the SPEC 11 model file. ``ident.cli`` is the command line;
-``ident.data`` loads recordings; ``ident.plots`` draws the paper's figures.
+validation (40, and the fit percent), plus the SPEC 11 model file. For anyone's
+data: any numbers of inputs and outputs at any sample rate, stabilisation
+diagrams (``ident.stabilization``) and automatic mode selection (``ident.auto``).
+``ident.cli`` is the command line; ``ident.data`` loads recordings and text, NPZ
+and MAT files; ``ident.plots`` draws the paper's figures and the diagram.
 
 Examples
 --------
@@ -18,6 +21,7 @@ Examples
 (0.9, 0.0)
 """
 
+from .auto import AutoOptions, AutoSelection, Reason, auto_select
 from .data import Dataset, load_data
 from .errors import DataError, IdentError, LabelError, ModelFileError, OrderError
 from .fit import FitResult, fit, sweep
@@ -29,11 +33,13 @@ from .preprocess import PreprocessOptions, PreprocessResult, preprocess
 from .ranking import hankel_singular_values, mrm, msv, ranks
 from .reduce import reduce_modes, select_by_rank
 from .simulate import simulate
+from .stabilization import Cluster, Pole, StabilizationDiagram, Tolerances, mac, stabilization
 from .stabilize import stabilize
 from .update import update_b, update_c
 from .validate import (
     Validation,
     data_projection,
+    estimate_x0,
     fit_percent,
     frequency_response,
     prediction_error,
@@ -42,13 +48,15 @@ from .validate import (
 from .workflow import ModeTable, Reduction, mode_table, reduce_model, validate_model
 
 __all__ = [
-    "DataError", "Dataset", "FitResult", "IdentError", "LabelError", "ModalForm", "Mode",
-    "ModeTable", "Model", "ModelFileError", "OrderError", "OrseResult", "PreprocessOptions",
-    "PreprocessResult", "Reduction", "Validation", "data_projection", "fit", "fit_percent",
-    "freq_damping", "frequency_response", "hankel_products", "hankel_products_direct",
-    "hankel_singular_values", "load_data", "load_model", "modal_form", "mode_table",
+    "AutoOptions", "AutoSelection", "Cluster", "DataError", "Dataset", "FitResult",
+    "IdentError", "LabelError", "ModalForm", "Mode", "ModeTable", "Model", "ModelFileError",
+    "OrderError", "OrseResult", "Pole", "PreprocessOptions", "PreprocessResult", "Reason",
+    "Reduction", "StabilizationDiagram", "Tolerances", "Validation", "auto_select",
+    "data_projection", "estimate_x0", "fit", "fit_percent", "freq_damping",
+    "frequency_response", "hankel_products", "hankel_products_direct",
+    "hankel_singular_values", "load_data", "load_model", "mac", "modal_form", "mode_table",
     "model_from_modal", "mrm", "msv", "orse", "orse_sweep", "prediction_error", "preprocess",
     "ranks", "reduce_model", "reduce_modes", "save_model", "select_by_rank", "simulate",
-    "singular_values", "stabilize", "sweep", "update_b", "update_c", "validate",
-    "validate_model",
+    "singular_values", "stabilization", "stabilize", "sweep", "update_b", "update_c",
+    "validate", "validate_model",
 ]

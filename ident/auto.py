@@ -195,7 +195,8 @@ def auto_select(modal: ModalForm, mrm_values: np.ndarray, u: np.ndarray, y: np.n
         stable = cluster is not None
         significant = share >= options.mrm_fraction
         where = f"stable at {count} of {len(orders)} orders" if stable else \
-            f"not stable across orders (a physical pole is stable at {need} of {len(orders)})"
+            (f"not stable across orders (physical poles are stable at {need} or more of the "
+             f"{len(orders)} orders)")
         size = f"MRM {value:.4g} is {100 * share:.3g}% of the largest"
         if stable and significant:
             why = f"kept: {where} and {size}"

@@ -259,6 +259,8 @@ def cmd_reduce(args) -> int:
         raise IdentError("give either --keep LABELS, --by mrm|msv with --order N, or --by auto")
     if args.by in ("mrm", "msv") and args.order is None:
         raise OrderError("--by mrm and --by msv need --order N (the reduced order)")
+    if args.by == "auto" and args.order is not None:
+        raise OrderError("--by auto chooses the order itself; --order is for --by mrm|msv")
     model = load_model(args.model)
     data = load(args, args.data, *_fit_window(model, args), model=model)
     keep = parse_labels(args.keep) if args.keep is not None else None

@@ -129,15 +129,16 @@ def time_rate(t: np.ndarray, path: str, name: str) -> float:
 # -- text ------------------------------------------------------------------------------
 
 
-def _data_lines(path: str) -> tuple[list[str], int]:
-    """The first few non-comment lines, and the number of lines before the first of them."""
+def _data_lines(path: str) -> tuple[list[str], int, str]:
+    """The first few non-comment lines, the lines before them, and the last comment line."""
     try:
         with open(path, encoding="utf-8-sig") as fh:
-            lines, skipped = [], 0
+            lines, skipped, comment = [], 0, ""
             for line in fh:
                 text = line.strip()
                 if not lines and (not text or text[0] in "#%"):
                     skipped += 1
+                    comment = text.lstrip("#% ") if text else comment
                     continue
                 if text and text[0] not in "#%":
                     lines.append(text)
@@ -147,11 +148,12 @@ def _data_lines(path: str) -> tuple[list[str], int]:
         raise DataError(f"{path} is not a text file (it is not UTF-8 text)") from None
     except OSError as exc:
         raise DataError(f"cannot read {path}: {exc.strerror or exc}") from None
-    return lines, skipped
+    return lines, skipped, comment
 
 
 def _delimiter(line: str) -> str | None:
-    for sep in (",", ";", "\t"):
+    # semicolons first: files that use them often write decimal commas inside the fields
+    for sep in (";", "\t", ","):
         if sep in line:
             return sep
     return None  # white space
@@ -171,14 +173,20 @@ def _is_number(token: str) -> bool:
 
 
 def _read_text(path: str) -> Table:
-    lines, skipped = _data_lines(path)
+    lines, skipped, comment = _data_lines(path)
     if not lines:
         raise DataError(f"{path} holds no data lines")
     sep = _delimiter(lines[0])
     first = _split(lines[0], sep)
     header = not all(_is_number(tok) for tok in first if tok)
-    if header:
-        names = [tok or f"col{i}" for i, tok in enumerate(first)]
+    names = first if header else []
+    if not header and comment:
+        # numpy.savetxt(header=...) writes the names as a comment line just above the data
+        named = _split(comment, sep)
+        if len(named) == len(first) and not any(_is_number(tok) for tok in named):
+            names = named
+    if names:
+        names = [tok or f"col{i}" for i, tok in enumerate(names)]
         dupes = sorted({n for n in names if names.count(n) > 1})
         if dupes:
             raise DataError(f"{path}: the header names the column {dupes[0]!r} twice")
@@ -191,7 +199,7 @@ def _read_text(path: str) -> Table:
         raise DataError(f"cannot read {path}: {exc.strerror or exc}") from None
     if values.size == 0:
         raise DataError(f"{path} holds no data rows")
-    if not header:
+    if not names:
         names = [f"col{i}" for i in range(values.shape[1])]
     if len(names) != values.shape[1]:
         raise DataError(f"{path}: the header names {len(names)} columns but the rows hold "

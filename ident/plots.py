@@ -193,8 +193,11 @@ def plot_stabilization(diagram, path: str | Path, y: np.ndarray | None = None,
         back.set_ylabel("singular values of R (by index)")
     ax.set_zorder(back.get_zorder() + 1)  # the poles above the spectrum
     ax.patch.set_visible(False)
+    top = max(diagram.orders) + 1
     for c in diagram.clusters:
         ax.axvline(c.freq_hz, color="tab:red", linewidth=0.6, alpha=0.5, linestyle="--")
+        ax.text(c.freq_hz, top, f" {c.freq_hz:.4g}", rotation=90, va="bottom", ha="center",
+                fontsize="x-small", color="tab:red")
     for cls, (marker, colour, text) in _CLASS_STYLE.items():
         pts = [(p.freq_hz, p.order) for poles in diagram.poles for p in poles if p.cls == cls]
         if pts:
@@ -203,10 +206,12 @@ def plot_stabilization(diagram, path: str | Path, y: np.ndarray | None = None,
                        facecolors="none" if cls == "stable" else colour, edgecolors=colour,
                        linewidths=0.8, label=text)
     ax.set_xlim(0.0, max_freq_hz or 0.5 / diagram.dt)
-    ax.set_ylim(min(diagram.orders) - 1, max(diagram.orders) + 1)
+    ax.set_ylim(min(diagram.orders) - 1, top)
     ax.set_xlabel("frequency (Hz)")
     ax.set_ylabel("model order")
     ax.grid(True, alpha=0.25)
-    ax.legend(loc="upper right", fontsize="small", framealpha=0.9)
-    ax.set_title(title or "Stabilisation diagram (dashed: physical poles)")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, fontsize="small",
+              frameon=False)
+    ax.set_title(title or "Stabilisation diagram", pad=28)
+    fig.subplots_adjust(bottom=0.2, top=0.86)
     _save(fig, path)

@@ -102,7 +102,7 @@ def svd_text(values: np.ndarray, q: int, data: Dataset) -> str:
 def modes_text(table: ModeTable, model: Model) -> str:
     """``ident modes`` output, like the paper's Tables 5, 7, 9."""
     scaled = "the fit's scaled units" if model.source.get("preprocess", {}).get("scales") \
-        else "volts"
+        else "the outputs' units"
     lines = [f"modes of the order-{model.n} model (MRM and MSV in {scaled})",
              f"  {'mode':<7}{'MRM/rank':>14}{'MSV/rank':>16}{'f (Hz)':>10}{'zeta':>9}"
              f"{'|lambda|':>10}"]
@@ -131,11 +131,12 @@ def reduce_text(red: Reduction, model: Model) -> str:
         lines.append(f"  {name:<10}{order:>4}{cells}{_num(v.delta_mean, 9)}")
     if red.reasons:
         lines.append("modes:")
-        lines += [f"  {r.label:<7}{_num(r.freq_hz, 9, 3)} Hz  {r.why}" for r in red.reasons]
+        lines += [f"  {r.label:<7}{'real' if r.freq_hz is None else f'{r.freq_hz:.4g} Hz':>10}"
+                  f"  {r.why}" for r in red.reasons]
     return "\n".join(lines)
 
 
-_SYMBOL = {"new": ".", "frequency": "f", "damping": "d", "shape": "v", "stable": "s"}
+_SYMBOL = {"new": "o", "frequency": "f", "damping": "d", "shape": "v", "stable": "s"}
 
 
 def stabilization_text(sd: StabilizationDiagram, data: Dataset) -> str:
@@ -151,11 +152,11 @@ def stabilization_text(sd: StabilizationDiagram, data: Dataset) -> str:
     for c in sd.clusters:
         lines.append(f"  {_num(c.freq_hz, 10, 3)}{_num(c.zeta, 9)}"
                      f"{'real' if c.is_real else 'pair':>6}{c.count:>8}")
-    lines.append("poles by order (f Hz and class: . new, f frequency, d and damping, v and "
-                 "shape, s stable; * physical):")
+    lines.append("poles by order, frequency (Hz) and class: o new, f stable frequency, d and "
+                 "damping, v and mode shape, s all three; r real; * physical:")
     for n, poles in zip(sd.orders, sd.poles, strict=True):
-        cells = " ".join(f"{p.freq_hz:.4g}{_SYMBOL[p.cls]}{'*' if p.cluster is not None else ''}"
-                         for p in poles)
+        cells = "  ".join(f"{p.freq_hz:.4g}{'r' if p.is_real else ''}{_SYMBOL[p.cls]}"
+                          f"{'*' if p.cluster is not None else ''}" for p in poles)
         lines.append(f"  {n:>4}  {cells}")
     return "\n".join(lines)
 

@@ -31,7 +31,7 @@ import scipy.linalg.lapack
 
 from .errors import DataError
 from .modal import ModalForm
-from .simulate import first_order, free_response
+from .simulate import first_order, free_response, simulate_modal
 
 #: rows per QR chunk in :func:`qr_project`
 QR_CHUNK = 1 << 16
@@ -288,8 +288,6 @@ def solve_initial_state(modal: ModalForm, u: np.ndarray, y: np.ndarray) -> tuple
     y_hat : ndarray, shape (K, m)
         The model's output from ``eta0``.
     """
-    from .simulate import simulate_modal
-
     u, y = _check(u, y, modal)
     forced = simulate_modal(modal, u)
     keep = [mode for mode in modal.modes if not negligible(mode.lam, u.shape[0])]

@@ -48,9 +48,13 @@ class Calibration:
     volts_per_rad_s: float  # tachometer, motor shaft speed
     volts_per_strain: float  # strain bridge output per unit strain (after amplifier)
     volts_per_amp: float  # amplifier: command volts per ampere of motor current
+    #: motor turns per hub turn; with it the supervisor checks the pot against the
+    #: integrated tachometer (without it that cross-check is off, and the run log says so)
+    gear_ratio: float | None = None
 
     def as_metadata(self) -> dict[str, str]:
-        return {f"calibration.{k}": repr(float(v)) for k, v in self.__dict__.items()}
+        return {f"calibration.{k}": repr(float(v)) for k, v in self.__dict__.items()
+                if v is not None}
 
 
 @dataclass(frozen=True)
@@ -148,7 +152,9 @@ def parse_config(text: str, source: str = "<string>") -> RigConfig:
         cal_t = _need(data, "calibration", "top level")
         cal = Calibration(**{k: _positive(_need(cal_t, k, "calibration"), f"calibration.{k}")
                              for k in ("volts_per_degree", "volts_per_rad_s",
-                                       "volts_per_strain", "volts_per_amp")})
+                                       "volts_per_strain", "volts_per_amp")},
+                          gear_ratio=(_positive(cal_t["gear_ratio"], "calibration.gear_ratio")
+                                      if "gear_ratio" in cal_t else None))
         lim_t = _need(data, "limits", "top level")
         lim = Limits(
             current_limit_a=_positive(_need(lim_t, "current_limit_a", "limits"),

@@ -120,6 +120,10 @@ def _record(exp: Experiment, backend: Any, safety: SafetySupervisor, writer: Any
     rt_status = None
     writer.write_log("info", f"run started: {exp.controller.mode} on the {exp.backend} backend "
                              f"for {exp.duration_s:g} s at {rate:g} Hz", log_time_ns=start_ns)
+    if exp.config.calibration.gear_ratio is None:
+        writer.write_log("warning", "the pot-vs-tach plausibility check is off: the "
+                                    "configuration gives no calibration.gear_ratio",
+                         log_time_ns=start_ns)
     if exp.realtime:
         rt_status = enter_realtime()
         writer.write_log("info" if rt_status.sched_fifo else "warning",

@@ -68,6 +68,18 @@ class SafetySupervisor:
         self.stuck_ticks = max(2, int(round(lim.stuck_after_s * rate_hz)))
         # the tachometer level (volts) above which the motor is certainly turning
         self.moving_tach_v = max(10 * LSB_V, 0.1)
+        # pot against the integrated tach, over windows of one second: degrees of hub
+        # rotation per tach volt per tick, or None when the gear ratio is not known
+        cal = config.calibration
+        self.window_ticks = max(2, int(round(rate_hz)))
+        self.plausibility_deg = lim.plausibility_deg
+        self._deg_per_tach_v_tick = (None if cal.gear_ratio is None else
+                                     math.degrees(1.0 / (cal.volts_per_rad_s * cal.gear_ratio))
+                                     / rate_hz)
+        self._deg_per_pot_v = 1.0 / cal.volts_per_degree
+        self._win_n = 0
+        self._win_tach = 0.0
+        self._win_angle0 = math.nan
         self.counters = SafetyCounters()
         self._in_limit = False
         self._late_run = 0
@@ -163,4 +175,25 @@ class SafetySupervisor:
         else:
             self._angle_ref = angle
             self._still_ticks = 0
+        if self._deg_per_tach_v_tick is not None:
+            return self._check_pot_against_tach(angle, speed)
+        return None
+
+    def _check_pot_against_tach(self, angle: float, speed: float) -> Trip | None:
+        """Over each second, the pot's change must match the integrated tach speed."""
+        if self._win_n == 0:
+            self._win_angle0 = angle
+            self._win_tach = 0.0
+        self._win_tach += speed
+        self._win_n += 1
+        if self._win_n < self.window_ticks:
+            return None
+        self._win_n = 0
+        pot_deg = (angle - self._win_angle0) * self._deg_per_pot_v
+        tach_deg = self._win_tach * self._deg_per_tach_v_tick
+        if abs(pot_deg - tach_deg) > self.plausibility_deg:
+            return Trip("implausible", f"implausible sensors: over the last second the "
+                                       f"potentiometer moved {pot_deg:+.1f} degrees but the "
+                                       f"tachometer says {tach_deg:+.1f} degrees (tolerance "
+                                       f"{self.plausibility_deg:g})")
         return None

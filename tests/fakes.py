@@ -14,12 +14,13 @@ class ScriptedBackend(Backend):
     name = "scripted"
 
     def __init__(self, config, *, realtime=False, fail_read_at=None, fail_write_at=None,
-                 late_from=None, gain=0.01, **options):
+                 late_from=None, gain=0.01, tach_scale=1.0, **options):
         super().__init__(config, realtime=realtime, **options)
         self.fail_read_at = fail_read_at
         self.fail_write_at = fail_write_at
         self.late_from = late_from
         self.gain = gain
+        self.tach_scale = tach_scale
         self.writes: list[float] = []
         self.angle = 0.0
         self.tick = -1
@@ -45,7 +46,11 @@ class ScriptedBackend(Backend):
     def _read(self):
         if self.fail_read_at is not None and self.tick >= self.fail_read_at:
             raise ReadError("simulated read failure")
-        return np.array([self.angle, 0.0, 0.1 * np.sin(self.tick), 0.0])
+        # a tachometer that agrees with the pot (hub rate -> motor rate -> volts)
+        cal = self.config.calibration
+        hub_deg_s = self.gain * self.last_command_v * 300.0 / cal.volts_per_degree
+        speed = np.radians(hub_deg_s) * (cal.gear_ratio or 1.0) * cal.volts_per_rad_s
+        return np.array([self.angle, speed * self.tach_scale, 0.1 * np.sin(self.tick), 0.0])
 
     def _write(self, v):
         if self.fail_write_at is not None and self.tick == self.fail_write_at and v != 0.0:

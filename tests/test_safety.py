@@ -63,7 +63,7 @@ def test_limited_commands_are_logged_once_per_episode_and_counted():
 
 
 def test_soft_limit_trips_and_zeroes():
-    be = ScriptedBackend(CFG, gain=0.05)
+    be = ScriptedBackend(CFG, gain=0.005)
     res, rec, _ = run(be, CommandSequence(np.full(3000, 4.0)), n=3000)
     assert res.trip is not None and res.trip.kind == "soft-limit"
     assert rec.samples[-1][2] == 0.0  # the tripping tick recorded with 0 V
@@ -119,7 +119,8 @@ def test_supervisor_checks():
     assert trips[100] is None and trips[-1] is not None and trips[-1].kind == "stuck"
     # moving pot with moving tach: fine
     s = SafetySupervisor(CFG, 300.0)
-    assert all(s.check_sample(np.array([0.01 * k, 2.0, 0, 0])) is None for k in range(300))
+    # 0.01 V a tick is 35 degrees/s of hub, 0.611 rad/s, so 0.611 V of tach at 2:1 and 0.5 V/(rad/s)
+    assert all(s.check_sample(np.array([0.01 * k, 0.611, 0, 0])) is None for k in range(500))
     assert s.check_tick(TickInfo(0, 0.0, 0)) is None
 
 
@@ -138,3 +139,26 @@ def test_limits_fail_closed():
         parse_config(CFG.text.replace("[limits]", "[nolimits]"))
     with pytest.raises(ConfigError):
         parse_config(CFG.text.replace("hub_angle_limit_deg = 60.0", "hub_angle_limit_deg = -1"))
+
+
+def test_pot_against_integrated_tach():
+    # a tach that reads half the true speed: over a second the two disagree by far more
+    # than the tolerance and the run stops; an honest tach does not trip
+    be = ScriptedBackend(CFG, gain=0.005, tach_scale=0.25)  # 35 deg/s; the tach sees a quarter
+    res, rec, _ = run(be, CommandSequence(np.full(450, 2.0)), n=450)
+    assert res.trip is not None and res.trip.kind == "implausible"
+    assert res.samples == 300 and be.writes[-1] == 0.0
+    be = ScriptedBackend(CFG, gain=0.005)
+    res, rec, _ = run(be, CommandSequence(np.full(450, 2.0)), n=450)
+    assert res.trip is None
+
+
+def test_pot_against_tach_is_off_without_a_gear_ratio():
+    cfg = parse_config(CFG.text.replace("gear_ratio = 2.0", ""))
+    assert cfg.calibration.gear_ratio is None
+    be = ScriptedBackend(cfg, gain=0.005, tach_scale=0.25)
+    safety = SafetySupervisor(cfg, 300.0)
+    with be:
+        res = run_loop(be, CommandSequence(np.full(450, 2.0)), safety, ListRecorder(),
+                       n_ticks=450, rate_hz=300.0, stop=StopFlag())
+    assert res.trip is None

@@ -1,0 +1,100 @@
+"""Known linear systems of any size and sample rate, for the generic-data tests of ``ident``.
+
+A plant is a block-diagonal continuous system (damped pairs and real poles) with
+random input and output matrices, discretised by zero-order hold; its discrete
+eigenvalues are known exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+
+@dataclass(frozen=True)
+class Plant:
+    """``x(k+1) = A x + B u``, ``y = C x + D u`` and its true discrete poles."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    dt: float
+    lam: np.ndarray
+    pairs: tuple
+    reals: tuple
+
+    @property
+    def ss(self):
+        return self.A, self.B, self.C, self.D
+
+    @property
+    def order(self) -> int:
+        return self.A.shape[0]
+
+    def simulate(self, u: np.ndarray, x0=None) -> np.ndarray:
+        """The plain state recursion (the reference the identifier is checked against)."""
+        x = np.zeros(self.order) if x0 is None else np.array(x0, dtype=float)
+        y = np.empty((u.shape[0], self.C.shape[0]))
+        for k in range(u.shape[0]):
+            y[k] = self.C @ x + self.D @ u[k]
+            x = self.A @ x + self.B @ u[k]
+        return y
+
+
+def modal_plant(pairs, reals=(), r: int = 1, m: int = 1, rate: float = 100.0,
+                seed: int = 0, d=None) -> Plant:
+    """A plant with damped pairs ``(f Hz, zeta)`` and real poles (rad/s), ``r`` in, ``m`` out."""
+    rng = np.random.default_rng(seed)
+    dt = 1.0 / rate
+    blocks, lam = [], []
+    for f, z in pairs:
+        w = 2 * np.pi * f
+        blocks.append(np.array([[0.0, 1.0], [-w * w, -2 * z * w]]))
+        s = w * (-z + 1j * np.sqrt(1 - z * z))
+        lam += [np.exp(s * dt), np.exp(np.conj(s) * dt)]
+    for p in reals:
+        blocks.append(np.array([[p]]))
+        lam.append(np.exp(p * dt))
+    ac = scipy.linalg.block_diag(*blocks)
+    n = ac.shape[0]
+    bc = np.zeros((n, r))
+    k = 0
+    for f, _ in pairs:
+        bc[k + 1] = (2 * np.pi * f) ** 2 * rng.uniform(0.5, 1.5, r) * rng.choice([-1, 1], r)
+        k += 2
+    for p in reals:
+        bc[k] = -p * rng.uniform(0.5, 1.5, r)
+        k += 1
+    c = rng.uniform(0.5, 1.5, (m, n)) * rng.choice([-1.0, 1.0], (m, n))
+    k = 0
+    for f, _ in pairs:
+        c[:, k + 1] /= 2 * np.pi * f  # velocities enter at the scale of positions
+        k += 2
+    big = np.zeros((n + r, n + r))
+    big[:n, :n], big[:n, n:] = ac * dt, bc * dt
+    e = scipy.linalg.expm(big)
+    dd = np.zeros((m, r)) if d is None else np.asarray(d, dtype=float)
+    return Plant(e[:n, :n], e[:n, n:], c, dd, dt, np.array(lam), tuple(pairs), tuple(reals))
+
+
+def random_input(n_samples: int, r: int = 1, seed: int = 0, hold: int = 3) -> np.ndarray:
+    """Random +-1 levels held for ``hold`` samples, one independent signal per input."""
+    rng = np.random.default_rng(seed)
+    steps = -(-n_samples // hold)
+    levels = rng.choice([-1.0, 1.0], (steps, r))
+    return np.repeat(levels, hold, axis=0)[:n_samples]
+
+
+def add_noise(y: np.ndarray, level: float, seed: int = 0) -> np.ndarray:
+    """White output noise with standard deviation ``level`` times each output's."""
+    rng = np.random.default_rng(seed)
+    return y + level * y.std(axis=0) * rng.standard_normal(y.shape)
+
+
+def nearest(found, true) -> np.ndarray:
+    """For each true eigenvalue, the distance to the nearest found one."""
+    found = np.asarray(found)
+    return np.array([np.min(np.abs(found - t)) for t in true])
