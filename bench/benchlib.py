@@ -127,6 +127,9 @@ class Report:
     #: extra markdown sections for results.md (title -> text)
     sections: dict[str, str] = field(default_factory=dict)
     started: float = field(default_factory=time.perf_counter)
+    #: wall-clock start (ISO 8601) and the load average then
+    started_at: str = field(default_factory=lambda: time.strftime("%Y-%m-%dT%H:%M:%S"))
+    load_start: tuple = field(default_factory=os.getloadavg)
 
     def header(self) -> None:
         print(f"== {self.title} ({'quick' if self.quick else 'full'} run)")
@@ -150,7 +153,8 @@ class Report:
             return
         data = {"title": self.title, "quick": self.quick, "elapsed_s": elapsed,
                 "figures": [asdict(f) for f in self.figures], "sections": self.sections,
-                "load": os.getloadavg()}
+                "started_at": self.started_at, "load_start": list(self.load_start),
+                "load_end": list(os.getloadavg())}
         Path(path).write_text(json.dumps(data, indent=1))
 
 

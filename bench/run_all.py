@@ -17,7 +17,6 @@ from __future__ import annotations
 import benchlib  # first: pins the BLAS threads before numpy is imported
 
 import argparse
-import datetime as dt
 import json
 import os
 import re
@@ -69,25 +68,26 @@ def summary_table(figures: list[Figure]) -> str:
     return "\n".join(lines)
 
 
-def results_markdown(results: list[dict], quick: bool, started: str, took_s: float,
-                     load_start: tuple, load_end: tuple) -> str:
+def _load(values) -> str:
+    return " / ".join(f"{v:.2f}" for v in values) if values else "?"
+
+
+def results_markdown(results: list[dict], command: str) -> str:
     figures = [Figure(**f) for r in results for f in r["figures"]]
     misses = [f for f in figures if f.status == "MISS"]
     threads = ", ".join(f"{v}={os.environ.get(v)}" for v in benchlib.THREAD_VARS[:3])
+    runs = "; ".join(f"{r['name']} {r.get('started_at', '?')} (load {_load(r.get('load_start'))})"
+                     for r in results)
     out = [
         "# flexrig benchmark results",
         "",
-        f"`python bench/run_all.py{' --quick' if quick else ''}`, started {started}, took "
-        f"{took_s:.0f} s.",
+        f"`{command}`; each benchmark's start and the 1/5/15-minute load average then: {runs}.",
         "",
         f"- machine: {os.cpu_count()} CPUs ({benchlib.cpu_model()}), python "
-        f"{sys.version.split()[0]}",
+        f"{sys.version.split()[0]}; it may be shared with other work, so timings taken under "
+        "load are pessimistic (each section gives its load)",
         f"- threads: {threads} (set before numpy is imported: threaded BLAS on the small "
         "matrices of a fit costs more than it gains on 2 cores)",
-        f"- load average at start {load_start[0]:.2f} / {load_start[1]:.2f} / "
-        f"{load_start[2]:.2f}, at end {load_end[0]:.2f} / {load_end[1]:.2f} / "
-        f"{load_end[2]:.2f} (1, 5, 15 min; the machine may be shared, so timings can be "
-        "pessimistic)",
         "- medians unless a note says otherwise; ratios compare with a baseline measured in "
         "the same run",
         "",
@@ -101,7 +101,8 @@ def results_markdown(results: list[dict], quick: bool, started: str, took_s: flo
         "",
     ]
     for r in results:
-        out += [f"## {r['title']} ({r['elapsed_s']:.0f} s)", ""]
+        out += [f"## {r['title']} ({r['elapsed_s']:.0f} s, started {r.get('started_at', '?')}, "
+                f"load {_load(r.get('load_start'))} -> {_load(r.get('load_end'))})", ""]
         if r.get("error"):
             out += [f"**failed:** {r['error']}", ""]
         notes = [f"- {f['name']}: {f['note']}" for f in r["figures"] if f.get("note")]
@@ -130,9 +131,11 @@ def refresh_readme(results: str, readme: Path = BENCH_DIR / "README.md") -> None
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="the ~2 minute version")
-    parser.add_argument("--only", help=f"comma-separated subset of {', '.join(BENCHMARKS)}")
+    parser.add_argument("--only", help=f"comma-separated subset of {', '.join(BENCHMARKS)}; "
+                        "the other benchmarks' latest figures (same --quick) are kept")
     parser.add_argument("--out", default=str(BENCH_DIR / "results.md"),
-                        help="markdown file to write (default bench/results.md)")
+                        help="markdown file to write (default bench/results.md); its figures "
+                             "are kept beside it as JSON (results.json)")
     parser.add_argument("--no-readme", action="store_true",
                         help="do not refresh the copy of the results in bench/README.md")
     args = parser.parse_args(argv)
@@ -141,18 +144,29 @@ def main(argv=None) -> int:
     if unknown:
         parser.error(f"unknown benchmark(s) {', '.join(unknown)}; choose from "
                      f"{', '.join(BENCHMARKS)}")
-    started = dt.datetime.now().isoformat(timespec="seconds")
-    load_start = os.getloadavg()
+    store = Path(args.out).with_suffix(".json")
+    kept: dict = {}
+    if args.only and store.exists():
+        old = json.loads(store.read_text())
+        if old.get("quick") == args.quick:
+            kept = old.get("benchmarks", {})
     print(f"run_all: {benchlib.environment_line()}")
     print(f"run_all: {benchlib.load_line()}\n", flush=True)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="flexrig-bench-") as tmp:
-        results = []
+        fresh = {}
         for name in names:
-            results.append(run_one(name, args.quick, tmp))
+            fresh[name] = run_one(name, args.quick, tmp)
+            fresh[name]["name"] = name
             print(flush=True)
     took = time.perf_counter() - t0
-    text = results_markdown(results, args.quick, started, took, load_start, os.getloadavg())
+    merged = {**kept, **fresh}
+    results = [merged[n] for n in BENCHMARKS if n in merged]
+    store.write_text(json.dumps({"quick": args.quick, "benchmarks": merged}, indent=1))
+    command = "python bench/run_all.py" + (" --quick" if args.quick else "")
+    if kept:
+        command += f" (then --only {','.join(names)})"
+    text = results_markdown(results, command)
     Path(args.out).write_text(text)
     if not args.no_readme:
         refresh_readme(text)
@@ -161,7 +175,7 @@ def main(argv=None) -> int:
     for f in figures:
         print(f"{f.name:<46s} {f.measured_text():>18s}  {f.target_text():<18s} {f.status}")
     print(f"\nwritten to {args.out}")
-    failed = [r["title"] for r in results if r.get("error")]
+    failed = [r["title"] for r in fresh.values() if r.get("error")]
     if failed:
         print(f"run_all: failed: {', '.join(failed)}", file=sys.stderr)
     return 1 if failed else 0

@@ -15,54 +15,12 @@ Each fault is active from its onset time on (sample time ``tick / rate``):
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-
 from rig.errors import ConfigError
+from rig.faults import KINDS
+from rig.faults import FaultRequest as FaultSpec
+from rig.faults import parse_inject as parse_fault
 
-KINDS = ("read-error", "stuck-angle", "sensor-dropout", "late-ticks", "saturate",
-         "can-frame-loss", "can-heartbeat-loss")
-
-
-@dataclass(frozen=True)
-class FaultSpec:
-    """One fault: what goes wrong and from when (seconds of sample time)."""
-
-    kind: str
-    at_s: float
-
-    def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise ConfigError(f"unknown fault kind '{self.kind}': choose one of "
-                              f"{', '.join(KINDS)}")
-        if not (isinstance(self.at_s, (int, float)) and math.isfinite(self.at_s)
-                and self.at_s >= 0):
-            raise ConfigError(f"a fault's onset must be zero or more seconds, not {self.at_s!r}")
-
-    def __str__(self) -> str:
-        return f"{self.kind}@{self.at_s:g}"
-
-
-def parse_fault(text: str) -> FaultSpec:
-    """``"read-error@2"`` -> ``FaultSpec("read-error", 2.0)``.
-
-    Raises :class:`rig.errors.ConfigError` for text without ``@``, an unknown
-    kind, or a time that is not a finite number of seconds >= 0.
-    """
-    kind, sep, when = str(text).strip().partition("@")
-    if not sep:
-        raise ConfigError(f"a fault is written KIND@SECONDS (for example read-error@2), "
-                          f"not '{text}'")
-    kind = kind.strip()
-    if kind not in KINDS:
-        raise ConfigError(f"unknown fault kind '{kind}': choose one of {', '.join(KINDS)}")
-    try:
-        at = float(when)
-    except ValueError:
-        raise ConfigError(f"the time in the fault '{text}' must be a number of seconds") from None
-    if not math.isfinite(at) or at < 0:
-        raise ConfigError(f"the time in the fault '{text}' must be zero or more seconds")
-    return FaultSpec(kind, at)
+__all__ = ["KINDS", "FaultSpec", "as_fault", "parse_fault"]
 
 
 def as_fault(item: object) -> FaultSpec:
