@@ -99,7 +99,7 @@ class Backend(ABC):
     @abstractmethod
     def capabilities(self) -> Capabilities: ...
 
-    def _safe_stop(self) -> None:
+    def _safe_stop(self) -> None:  # noqa: B027 - optional hook, empty by default
         """Hook for backend-specific stopping (disable a drive, stop a task)."""
 
     # ---- public API ---------------------------------------------------------------------

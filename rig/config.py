@@ -127,7 +127,8 @@ def _positive(value: Any, key: str) -> float:
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise ConfigError(f"'{key}' in the rig configuration must be a number, not {value!r}")
+        raise ConfigError(f"'{key}' in the rig configuration must be a number, "
+                          f"not {value!r}") from None
     if not v > 0 or math.isnan(v):
         raise ConfigError(f"'{key}' in the rig configuration must be positive, not {value!r}")
     return v

@@ -39,7 +39,8 @@ def backend_class(name: str) -> type[Backend]:
     """The backend class registered under ``name``."""
     targets = _targets()
     if name not in targets:
-        raise BackendUnavailable(f"unknown backend '{name}': choose one of {', '.join(sorted(targets))}")
+        raise BackendUnavailable(f"unknown backend '{name}': choose one of "
+                                 f"{', '.join(sorted(targets))}")
     module_name, _, attr = targets[name].partition(":")
     try:
         module = importlib.import_module(module_name)

@@ -8,7 +8,6 @@ the ``ident`` results (for the figures) and the tables in the shapes of
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,6 +16,7 @@ from typing import Any
 import numpy as np
 
 import ident
+from ident.model import jsonable
 from rig import reproduce_modes
 
 #: the paper's identification window: K = 1500 samples (5 s at 300 Hz), q = 5 n
@@ -58,19 +58,8 @@ REDUCTIONS = {
 SELECTION_TEXT = {"mrm": "MRM", "msv": "MSV", "modal": "MRM plus modal knowledge"}
 
 
-def plain(value: Any) -> Any:
-    """JSON-ready values: numpy converted, NaN and infinities as None."""
-    if isinstance(value, Mapping):
-        return {str(k): plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return plain(value.tolist())
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
+#: JSON-ready values: numpy converted, NaN and infinities as None (ident's own converter)
+plain = jsonable
 
 
 @dataclass(frozen=True)

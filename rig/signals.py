@@ -40,7 +40,8 @@ class Excitation:
         if spec.kind not in SIGNALS:
             raise ConfigError(f"unknown signal '{spec.kind}': choose one of {', '.join(SIGNALS)}")
         if not np.isfinite(spec.level) or spec.level <= 0:
-            raise ConfigError(f"the signal level must be a positive number of volts, not {spec.level}")
+            raise ConfigError(f"the signal level must be a positive number of volts, "
+                              f"not {spec.level}")
         self.spec = spec
         self._rng = np.random.default_rng(spec.seed)
         self._values = np.empty(0)
@@ -55,7 +56,8 @@ class Excitation:
 
     def _pulses(self, n: int, durations: np.ndarray) -> np.ndarray:
         """Alternating +level/-level pulses with the given durations (s), first one positive."""
-        edges = np.concatenate(([0], np.cumsum(np.round(durations * self.spec.rate_hz)).astype(int)))
+        ticks = np.round(durations * self.spec.rate_hz)
+        edges = np.concatenate(([0], np.cumsum(ticks).astype(int)))
         signs = np.where(np.arange(durations.size) % 2 == 0, 1.0, -1.0)
         idx = np.searchsorted(edges, np.arange(n), side="right") - 1
         return self.spec.level * signs[idx]

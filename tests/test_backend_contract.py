@@ -124,7 +124,7 @@ def test_context_manager_closes_on_exception(harness):
             b.start(300.0)
             b.wait_tick()
             b.write(1.0)
-            1 / 0
+            raise ZeroDivisionError("a failure inside the with block")
     assert not b.is_open and harness.device_output(b) == 0.0
 
 

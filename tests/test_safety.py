@@ -125,7 +125,8 @@ def test_supervisor_checks():
 
 
 def test_slew_limit():
-    text = CFG.text.replace("plausibility_deg = 20.0", "plausibility_deg = 20.0\nslew_limit_v_per_s = 300.0")
+    text = CFG.text.replace("plausibility_deg = 20.0",
+                            "plausibility_deg = 20.0\nslew_limit_v_per_s = 300.0")
     s = SafetySupervisor(parse_config(text), 300.0)
     out = [s.limit(4.0)[0] for _ in range(6)]
     assert out == [1.0, 2.0, 3.0, 4.0, 4.0, 4.0]

@@ -11,7 +11,7 @@ RATE = 300.0
 def pulse_runs(x):
     edges = np.flatnonzero(np.diff(x)) + 1
     bounds = np.concatenate(([0], edges, [x.size]))
-    return [(x[a], b - a) for a, b in zip(bounds[:-1], bounds[1:])]
+    return [(x[a], b - a) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
 
 
 @pytest.mark.parametrize("seed", [0, 1, 7])
@@ -21,7 +21,7 @@ def test_varying_square_pulses_alternate_with_lengths_in_range(seed):
     assert len(runs) > 10
     assert runs[0][0] == 1.5
     values = [v for v, _ in runs]
-    assert all(a == -b for a, b in zip(values[:-1], values[1:]))
+    assert all(a == -b for a, b in zip(values[:-1], values[1:], strict=True))
     assert set(np.unique(x)) == {-1.5, 1.5}
     lengths = np.array([n for _, n in runs[:-1]]) / RATE  # the last pulse is cut by the end
     assert lengths.min() >= 0.25 - 1 / RATE and lengths.max() <= 1.5 + 1 / RATE
