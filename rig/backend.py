@@ -137,8 +137,9 @@ class Backend(ABC):
     def write(self, command_v: float) -> None:
         if self._closed:
             raise BackendError(f"the {self.name} backend is closed")
-        self._write(float(command_v))
-        self.last_command_v = float(command_v)
+        v = float(command_v)
+        self._write(v)
+        self.last_command_v = v
 
     def safe_stop(self) -> None:
         """Bring the rig to a safe state: 0 V on the command, motion stopped."""

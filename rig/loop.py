@@ -152,7 +152,7 @@ def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
     perf_ns = time.perf_counter_ns
     sample = recorder.write_sample
     log = recorder.write_log
-    check_tick, check_sample, limit = safety.check_tick, safety.check_sample, safety.limit
+    check_tick, check_values, limit = safety.check_tick, safety.check_values, safety.limit
     command = controller.command
     late_tol = safety.late_tolerance_s
     i = 0
@@ -193,10 +193,9 @@ def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
                 except BackendError:
                     pass  # a dead device: _zero() below tries again and reports it
                 break
-            vals = y.tolist()
-            a0, a1, a2, a3 = vals
+            a0, a1, a2, a3 = y.tolist()
             if trip is None:
-                trip = check_sample(vals)
+                trip = check_values(a0, a1, a2, a3)
             cmd_raw, ref = command(tick, a0)
             cmd, event = limit(cmd_raw)
             if event is not None:

@@ -96,9 +96,14 @@ def execute(exp: Experiment, *, progress: Callable[[int, int], None] | None = No
             except OSError as exc:
                 raise RecordingError(f"Cannot create the directory {exp.out.parent} for the "
                                      f"recording: {exc.strerror or exc}.") from None
+            # Samples reach the writer thread in batches. On a wall clock a batch must stay
+            # well under a second of samples (crash safety); in virtual time 1024 samples
+            # take milliseconds of wall clock, and the larger batch keeps the writer from
+            # competing with the loop for the interpreter (SPEC 12's 100x real time).
+            batch = 1024 if caps.clock == "virtual" else 32
             writer = RecordingWriter(exp.out, metadata=meta, config_text=exp.config.text,
                                      config_name=f"{exp.config.name}.toml",
-                                     start_time_ns=start_ns)
+                                     start_time_ns=start_ns, batch_size=batch)
             try:
                 with writer:
                     result, rt_status = _record(exp, backend, safety, writer, rate, n_ticks,

@@ -140,14 +140,17 @@ class SafetySupervisor:
         return None
 
     def check_sample(self, y: np.ndarray | Sequence[float]) -> Trip | None:
-        angle, speed = float(y[0]), float(y[1])
+        """Check one sample (four channels in :data:`CHANNELS` order)."""
+        return self.check_values(float(y[0]), float(y[1]), float(y[2]), float(y[3]))
+
+    def check_values(self, angle: float, speed: float, base: float, mid: float) -> Trip | None:
+        """:meth:`check_sample` on four floats (the loop's per-tick form)."""
         sat = self.saturation_v
         # fast path, every tick: all four channels finite and inside the input range
         # (a NaN fails every comparison, so it falls through to the detailed checks)
-        if (-sat < angle < sat and -sat < speed < sat and -sat < y[2] < sat
-                and -sat < y[3] < sat):
+        if -sat < angle < sat and -sat < speed < sat and -sat < base < sat and -sat < mid < sat:
             return self._check_motion(angle, speed)
-        for name, v in zip(CHANNELS, y, strict=True):
+        for name, v in zip(CHANNELS, (angle, speed, base, mid), strict=True):
             if not math.isfinite(v):
                 return Trip("dropout", f"sensor dropout: {name} read {v} (no valid sample)")
             if abs(v) >= self.saturation_v:

@@ -116,9 +116,12 @@ class SimBackend(Backend):
                 steps += 1  # one tick is lost
                 missed += 1
                 late_s = max(late_s, 1.6 / self._rate)
-            held, advance = self._held, phys.advance
-            for _ in range(steps):
-                advance(held)
+            if steps == 1:
+                phys.advance(self._held)
+            else:
+                held, advance = self._held, phys.advance
+                for _ in range(steps):
+                    advance(held)
             self._tick += steps
         if self._tick >= self._stuck_at and self._stuck_v != self._stuck_v:  # still NaN
             self._stuck_v = phys.sensor_list()[0]
