@@ -14,7 +14,7 @@ Figures (medians, compute only: the data are loaded once beforehand):
 - ``ident sweep 13-20, q=100 given``: the same with one shared q = 100; target <= 1.5x.
 - ``sweep 13-20, q=5n per order``: the paper's per-order block rows, for information.
 
-    /tmp/venv/bin/python bench/bench_fit.py [--quick] [--json PATH]
+    python bench/bench_fit.py [--quick] [--json PATH]
 """
 
 from __future__ import annotations

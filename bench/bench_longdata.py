@@ -19,7 +19,7 @@ Figures:
 - ``peak traced allocations``: ``tracemalloc``'s peak over read + fit (a separate
   worker, since tracing slows Python code), target <= 1 GiB.
 
-    /tmp/venv/bin/python bench/bench_longdata.py [--quick] [--json PATH]
+    python bench/bench_longdata.py [--quick] [--json PATH]
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ much of it the fit itself added), and the mean prediction-error ratio of eq (40)
 from a zero state on the same input, against the measured (noisy) outputs and against
 the noise-free ones.
 
-    /tmp/venv/bin/python bench/bench_peers.py [--quick] [--budget S] [--json PATH]
+    python bench/bench_peers.py [--quick] [--budget S] [--json PATH]
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ and checks that ``rig info FILE`` prints them too. Target: p99 <= 0.5 ms on an i
 machine; overruns counted. Baseline: a plain ``time.sleep`` loop paced to the same
 deadlines in this process (no SCHED_FIFO, no CPU pinning, no busy-wait finish).
 
-    /tmp/venv/bin/python bench/bench_realtime.py [--quick] [--duration S] [--json PATH]
+    python bench/bench_realtime.py [--quick] [--duration S] [--json PATH]
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ the official ``mcap`` reader iterating the same messages (the baseline), with ra
 and the cost of one ``write_sample`` call in a loop paced at 300 Hz (what a tick pays).
 The read target is SPEC 12's 3 s for an hour, scaled to ``--seconds``.
 
-    /tmp/venv/bin/python bench/bench_recording.py [--seconds 3600] [--official-decoder]
+    python bench/bench_recording.py [--seconds 3600] [--official-decoder]
                                                   [--quick] [--json PATH]
 """
 

@@ -16,7 +16,7 @@ Figures:
   simulated CANopen nodes on python-can's virtual bus (target >= 3000 ticks/s, 10x real
   time, the bound of the unit test this benchmark replaced).
 
-    /tmp/venv/bin/python bench/bench_sim.py [--quick] [--json PATH]
+    python bench/bench_sim.py [--quick] [--json PATH]
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ with the BLAS/OpenMP thread pools pinned to one thread before numpy is imported.
 figures are gathered into one table (figure, measured, target, baseline, ratio,
 PASS/MISS), printed, and written with the benchmarks' details to ``bench/results.md``.
 
-    /tmp/venv/bin/python bench/run_all.py [--quick] [--only fit,sim,...] [--out FILE]
+    python bench/run_all.py [--quick] [--only fit,sim,...] [--out FILE]
 
 ``--quick`` (under ~2 minutes) uses fewer repetitions, a 10 s realtime run, a 10-minute
 recording for the recording benchmark and peers at K = 1500 and 3000 only; the full run
