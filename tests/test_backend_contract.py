@@ -62,15 +62,34 @@ def _nidaqmx():
     return make_fake_nidaqmx_backend()
 
 
+def _nidaqmx_hardware():
+    from drivers.nidaqmx_backend import NidaqmxBackend
+    return NidaqmxBackend(load_config("pci-mio-16e-4"))
+
+
+def _can_hardware():
+    import os
+
+    from drivers.can_backend import CanBackend
+    return CanBackend(load_config(os.environ.get("FLEXRIG_CAN_CONFIG", "can-sim")))
+
+
 HARNESSES = {
     "sim": Harness(_sim, lambda b: b._held),
     "replay": Harness(_replay, lambda b: b.writes[-1] if b.writes else 0.0),
     "can": Harness(_can, _can_output),
     "nidaqmx": Harness(_nidaqmx, lambda b: b.fake_board.writes[-1][2], hardware_clock=True),
+    # the real devices, opted in with FLEXRIG_HARDWARE=1 (the AO value cannot be read back
+    # without extra wiring, so the backend's own record of the last write stands in)
+    "nidaqmx-hardware": Harness(_nidaqmx_hardware, lambda b: b.last_command_v,
+                                hardware_clock=True),
+    "can-hardware": Harness(_can_hardware, lambda b: b.last_command_v, hardware_clock=True),
 }
+HARDWARE = ("nidaqmx-hardware", "can-hardware")
 
 
-@pytest.fixture(params=sorted(HARNESSES))
+@pytest.fixture(params=[pytest.param(name, marks=pytest.mark.hardware) if name in HARDWARE
+                        else name for name in sorted(HARNESSES)])
 def harness(request, monkeypatch):
     monkeypatch.chdir(request.config.rootpath)
     return HARNESSES[request.param]

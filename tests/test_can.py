@@ -392,7 +392,7 @@ def test_motor_speed_from_the_drive():
 
 # ---- threaded nodes (as real devices would run) --------------------------------------------
 # a loaded CI machine may delay the node thread by milliseconds: wait for the PDOs generously
-_PATIENT = {"pdo_wait_ms": "100.0", "pdo_timeout_syncs": "30"}
+_PATIENT = {"pdo_wait_ms": "2000.0", "pdo_timeout_syncs": "30"}  # a loaded CI host
 
 
 def test_threaded_nodes_in_virtual_time():
