@@ -20,7 +20,12 @@ def _num(x: float | None, width: int = 8, digits: int = 4) -> str:
     if not np.isfinite(x):
         return str(x).rjust(width)
     if x != 0 and (abs(x) >= 1e5 or abs(x) < 1e-3):
-        return f"{x:.{digits - 1}e}".rjust(width)
+        text = f"{x:.{digits - 1}e}"
+        # keep a space between columns: fewer digits when the exponent form is wide
+        while len(text) >= width and digits > 1:
+            digits -= 1
+            text = f"{x:.{digits - 1}e}"
+        return text.rjust(width)
     return f"{x:.{digits}f}".rjust(width)
 
 
