@@ -29,7 +29,7 @@ from rig.closed_loop import CommandSequence
 from rig.config import load_config
 from rig.errors import Interrupted, RecordingError
 from rig.loop import StopFlag
-from rig.recording import IO_TOPIC, read_recording
+from rig.recording import IO_TOPIC, read_recording, summarize
 from rig.recording import writer as writer_module
 from rig.runner import Experiment, execute
 
@@ -348,3 +348,18 @@ def test_kill_9_loses_at_most_a_second_and_recover_saves_the_rest(capsys, tmp_pa
 @pytest.mark.slow
 def test_kill_9_five_seconds_into_a_realtime_run(capsys, tmp_path, tolerant_config):
     _kill_9_then_recover(capsys, tmp_path, tolerant_config, after_s=5.0)
+
+
+def test_a_realtime_run_records_its_jitter_and_rig_info_shows_it(tmp_path, tolerant_config,
+                                                                 capsys):
+    out = tmp_path / "rt.mcap"
+    assert main([*RUN, "--duration", "1", "--realtime", "--quiet", "--config",
+                     str(tolerant_config), "--out", str(out)]) == 0
+    capsys.readouterr()
+    summary = summarize(out)
+    jitter = summary["jitter"]
+    assert set(jitter) >= {"p50_s", "p99_s", "max_s"}
+    assert 0 <= jitter["p50_s"] <= jitter["p99_s"] <= jitter["max_s"]
+    assert main(["info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "jitter" in text and "p99" in text
