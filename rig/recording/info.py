@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 
+import numpy as np
+
 from .reader import read_recording
 from .schemas import LOG_LEVELS
 
@@ -88,9 +90,23 @@ def summarize(path: str | os.PathLike) -> dict:
             "chunks": rec.chunks,
             "bytes_lost": rec.bytes_lost,
             "attachments": sorted(rec.attachments),
+            "non_finite": _non_finite(rec),
         }
     )
     return summary
+
+
+def _non_finite(rec) -> dict[str, dict]:
+    """Per sensor channel holding NaN or infinite samples: how many, and from when."""
+    out = {}
+    for name in ("hub_angle_v", "motor_speed_v", "base_strain_v", "mid_strain_v",
+                 "command_v"):
+        bad = ~np.isfinite(getattr(rec, name))
+        if bad.any():
+            first = int(np.argmax(bad))
+            out[name] = {"count": int(bad.sum()), "first_tick": int(rec.tick[first]),
+                         "first_t_s": float(rec.t[first])}
+    return out
 
 
 def format_summary(summary: dict) -> str:
@@ -130,6 +146,9 @@ def format_summary(summary: dict) -> str:
                      "(tick-period error, wall clock)")
     if s.get("realtime") and s["realtime"] != "virtual clock":
         lines.append(f"realtime    {s['realtime']}")
+    for name, bad in (s.get("non_finite") or {}).items():
+        lines.append(f"NaN samples {name}: {bad['count']}, the first at t = "
+                     f"{bad['first_t_s']:.3f} s (tick {bad['first_tick']})")
     lines.append("topics      " + ", ".join(f"{t} {n}" for t, n in s["topics"].items()))
     if s["attachments"]:
         lines.append("attachments " + ", ".join(s["attachments"]))
