@@ -392,6 +392,11 @@ class CanBackend(Backend):
                           "drive RPDO1 (target torque)")
 
     # ---- stop and close ---------------------------------------------------------------------
+    def status(self) -> dict[str, Any]:
+        """SYNCs sent, reads served from a held sample, commands clipped by the drive."""
+        return {"syncs": self.stats.syncs, "stale_reads": self.stats.stale_reads,
+                "clipped_commands": self.stats.clipped_commands}
+
     def _safe_stop(self) -> None:
         """Zero torque, quick stop, then disable voltage: the drive ends in switch on disabled."""
         if not self._enabled:

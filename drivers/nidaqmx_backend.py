@@ -118,6 +118,11 @@ class NidaqmxBackend(Backend):
         """``"hwtsp"`` or ``"buffered"`` once open; ``"auto"`` before."""
         return self._mode
 
+    def status(self) -> dict[str, Any]:
+        """Late sample-clock edges and AO writes clamped to the channel range."""
+        return {"timing": self.timing, "late_ticks": self.late_ticks,
+                "clamped_writes": self.clamped_writes}
+
     @property
     def capabilities(self) -> Capabilities:
         s = self.settings

@@ -99,6 +99,10 @@ class Backend(ABC):
     @abstractmethod
     def capabilities(self) -> Capabilities: ...
 
+    def status(self) -> dict[str, Any]:
+        """Backend counters for the 1 Hz ``/rig/status`` (stale reads, clamped writes...)."""
+        return {}
+
     def _safe_stop(self) -> None:  # noqa: B027 - optional hook, empty by default
         """Hook for backend-specific stopping (disable a drive, stop a task)."""
 

@@ -225,7 +225,8 @@ def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
                 break
             if i >= next_status:
                 next_status += status_every
-                recorder.write_status(_status(res, i, safety, starts[max(0, i - status_every):i]
+                recorder.write_status(_status(res, i, backend, safety,
+                                              starts[max(0, i - status_every):i]
                                               if timed else starts[:0], period_s, tick, rate_hz,
                                               timed, status_extra),
                                       info.wall_time_ns)
@@ -246,8 +247,8 @@ def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
     if res.trip is not None:
         log("error", f"safety trip ({res.trip.kind}): {res.trip.message}; 0 V written",
             log_time_ns=end_ns)
-    final = _status(res, i, safety, starts[:i] if timed else starts[:0], period_s, res.last_tick,
-                    rate_hz, timed, status_extra)
+    final = _status(res, i, backend, safety, starts[:i] if timed else starts[:0], period_s,
+                    res.last_tick, rate_hz, timed, status_extra)
     final["final"] = True
     recorder.write_status(final, end_ns)
     return res
@@ -260,8 +261,9 @@ def _zero(backend: Backend) -> None:
         print(f"rig: warning: writing 0 V at the end of the run failed ({exc})", file=sys.stderr)
 
 
-def _status(res: LoopResult, samples: int, safety: SafetySupervisor, starts: np.ndarray,
-            period_s: float, tick: int, rate_hz: float, timed: bool, extra: dict | None) -> dict:
+def _status(res: LoopResult, samples: int, backend: Backend, safety: SafetySupervisor,
+            starts: np.ndarray, period_s: float, tick: int, rate_hz: float, timed: bool,
+            extra: dict | None) -> dict:
     c = safety.counters
     st = {
         "tick": int(max(tick, 0)),
@@ -276,6 +278,12 @@ def _status(res: LoopResult, samples: int, safety: SafetySupervisor, starts: np.
         "clock": "timed" if timed else "virtual",
         "jitter": TimingStats.of(starts, period_s).as_dict() if timed else None,
     }
+    try:
+        counters = backend.status()
+    except Exception as exc:  # noqa: BLE001 - a status must never stop the run
+        counters = {"error": f"{type(exc).__name__}: {exc}"}
+    if counters:
+        st["backend"] = counters
     if extra:
         st.update(extra)
     return st

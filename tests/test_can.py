@@ -590,3 +590,15 @@ def test_optional_objects_may_be_missing():
         with pytest.raises(BackendError, match="0x1006:00 .*does not exist"):
             b._master.sdo_read(b._io, p.COMM_CYCLE_PERIOD, 0)  # it really is absent
     assert b.close_problems == []
+
+
+def test_can_counters_reach_the_recorded_status(tmp_path):
+    from rig.cli import main
+    from rig.recording import read_recording
+
+    out = tmp_path / "can.mcap"
+    assert main(["run", "open-loop", "--level", "1", "--duration", "2", "--backend", "can",
+                 "--out", str(out), "--quiet"]) == 0
+    final = [s for s in read_recording(out).statuses if s.get("final")][-1]
+    assert final["backend"]["syncs"] >= 600
+    assert final["backend"]["stale_reads"] == 0
