@@ -62,6 +62,11 @@ class SafetySupervisor:
         self.angle_limit_v = config.hub_angle_limit_v
         self.angle_limit_deg = lim.hub_angle_limit_deg
         self.saturation_v = lim.saturation_v
+        # a channel wired to a narrower range (the channel map of a DAQ config) saturates
+        # sooner: scale the threshold with that channel's range
+        self.saturation_by_channel = tuple(
+            _channel_saturation(config, name, lim.saturation_v, input_range_v)
+            for name in CHANNELS)
         self.slew_step_v = lim.slew_limit_v_per_s / rate_hz
         self.watchdog_ticks = config.loop.watchdog_missed_ticks
         self.late_tolerance_s = config.loop.late_tolerance_s
@@ -145,17 +150,18 @@ class SafetySupervisor:
 
     def check_values(self, angle: float, speed: float, base: float, mid: float) -> Trip | None:
         """:meth:`check_sample` on four floats (the loop's per-tick form)."""
-        sat = self.saturation_v
-        # fast path, every tick: all four channels finite and inside the input range
+        s0, s1, s2, s3 = self.saturation_by_channel
+        # fast path, every tick: all four channels finite and inside their input ranges
         # (a NaN fails every comparison, so it falls through to the detailed checks)
-        if -sat < angle < sat and -sat < speed < sat and -sat < base < sat and -sat < mid < sat:
+        if -s0 < angle < s0 and -s1 < speed < s1 and -s2 < base < s2 and -s3 < mid < s3:
             return self._check_motion(angle, speed)
-        for name, v in zip(CHANNELS, (angle, speed, base, mid), strict=True):
+        for name, v, sat in zip(CHANNELS, (angle, speed, base, mid), self.saturation_by_channel,
+                                strict=True):
             if not math.isfinite(v):
                 return Trip("dropout", f"sensor dropout: {name} read {v} (no valid sample)")
-            if abs(v) >= self.saturation_v:
+            if abs(v) >= sat:
                 return Trip("saturation", f"sensor saturation: {name} read {v:+.3f} V, at the "
-                                          f"input range limit")
+                                          f"limit of its input range (+-{sat:.3f} V)")
         return self._check_motion(angle, speed)
 
     def _check_motion(self, angle: float, speed: float) -> Trip | None:
@@ -200,3 +206,13 @@ class SafetySupervisor:
                                        f"tachometer says {tach_deg:+.1f} degrees (tolerance "
                                        f"{self.plausibility_deg:g})")
         return None
+
+
+def _channel_saturation(config: RigConfig, name: str, saturation_v: float,
+                        input_range_v: float) -> float:
+    """The saturation threshold of one channel: ``saturation_v`` scaled to its range."""
+    channel = config.channels.get(name)
+    if channel is None:
+        return saturation_v
+    span = max(abs(channel.range_v[0]), abs(channel.range_v[1]))
+    return min(saturation_v, saturation_v * span / input_range_v)

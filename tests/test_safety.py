@@ -163,3 +163,15 @@ def test_pot_against_tach_is_off_without_a_gear_ratio():
         res = run_loop(be, CommandSequence(np.full(450, 2.0)), safety, ListRecorder(),
                        n_ticks=450, rate_hz=300.0, stop=StopFlag())
     assert res.trip is None
+
+
+def test_a_channel_with_a_narrower_range_saturates_at_its_own_limit():
+    from fakes_daqmx import config_with  # the NI config's channel map with one range changed
+
+    base = load_config("pci-mio-16e-4")
+    assert SafetySupervisor(base, 300.0).check_sample(np.array([0, 0, 4.99, 0])) is None
+    narrow = config_with(channels={"base_strain_v": {"range": [-5.0, 5.0]}})
+    s = SafetySupervisor(narrow, 300.0)
+    trip = s.check_sample(np.array([0.0, 0.0, 4.99, 0.0]))
+    assert trip is not None and trip.kind == "saturation" and "base_strain_v" in trip.message
+    assert s.check_sample(np.array([0.0, 0.0, 4.9, 0.0])) is None
