@@ -187,5 +187,6 @@ def reproduce(args: argparse.Namespace) -> int:
     held = sum(1 for c in conclusions if c["verdict"] == "holds")
     step(f"done: {out / 'report.md'} ({len(figures)} figures, {held} of {len(conclusions)} "
          f"conclusions hold)")
+    print(reproduce_report.console_summary(results, reproduce_paper.tables()))
     print(f"report written to {out / 'report.md'}; results in {out / 'results.json'}")
     return 0

@@ -247,3 +247,37 @@ def render(results: Obj) -> str:
               "`ident reduce models/set2-n13.json --data <set 2> --by mrm --order 7 "
               "--stabilize --json` reproduces Table 6's model I.", ""]
     return "\n".join(lines)
+
+
+def console_summary(results: dict, paper: dict) -> str:
+    """The campaign's main numbers for the terminal: Tables 2-4 and 6, 8, 10, and the verdicts.
+
+    ``paper`` is :func:`rig.reproduce_paper.tables`; every number is shown beside the
+    paper's (in brackets).
+    """
+    tables = results["tables"]
+    lines = ["Tables 2-4: mean prediction-error ratio (eq 40) by order, ours [paper]"]
+    for key, name in (("2", "set 1"), ("3", "set 2"), ("4", "set 4")):
+        if key not in tables:
+            continue
+        theirs = {row["order"]: row["delta_mean"] for row in paper[key]["rows"]}
+        cells = [f"n={row['order']} {_delta(row['delta_mean'])} "
+                 f"[{_delta(theirs.get(row['order']))}]" for row in tables[key]["rows"]]
+        lines.append(f"  {name}: " + ", ".join(cells))
+    lines.append("Tables 6, 8, 10: mean error of the original, reduced and updated models, "
+                 "ours [paper]")
+    for key in ("6", "8", "10"):
+        if key not in tables:
+            continue
+        theirs = {row["model"]: row["delta_mean"] for row in paper[key]["rows"]}
+        cells = [f"{row['model']} (n={row['order']}) {_delta(row['delta_mean'])} "
+                 f"[{_delta(theirs.get(row['model']))}]" for row in tables[key]["rows"]]
+        lines.append(f"  Table {key}: " + "; ".join(cells))
+    lines.append("The paper's conclusions on this data:")
+    for c in results.get("conclusions", []):
+        lines.append(f"  {c['verdict']:<15} {c['claim']}")
+    return "\n".join(lines)
+
+
+def _delta(value: float | None) -> str:
+    return "-" if value is None else f"{value:.4f}"

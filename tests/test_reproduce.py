@@ -258,3 +258,17 @@ def test_full_campaign_on_the_simulator(tmp_path):
         assert [r["order"] for r in results["tables"][table]["rows"]] == list(range(13, 21))
     assert all((out / f["file"]).stat().st_size > 5000 for f in results["figures"].values())
     assert results["campaign"]["seconds"]["total"] < 120
+
+
+def test_console_summary_shows_ours_beside_the_papers_numbers():
+    from rig import reproduce_paper
+    from rig.reproduce_report import console_summary
+
+    paper = reproduce_paper.tables()
+    ours = {"tables": {k: {"rows": [dict(r, delta_mean=0.5) for r in paper[k]["rows"]]}
+                       for k in ("2", "3", "4", "6", "8", "10")},
+            "conclusions": [{"verdict": "partly", "claim": "A claim."}]}
+    text = console_summary(ours, paper)
+    assert "set 1: n=13 0.5000 [0.3343]" in text
+    assert "I, updated (n=7) 0.5000 [0.3005]" in text
+    assert "partly          A claim." in text
