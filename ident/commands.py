@@ -196,7 +196,7 @@ def cmd_svd(args) -> int:
     if args.count < 1:
         raise IdentError(f"--count must be at least 1, got {args.count}")
     data = load(args, args.file, args.start, args.duration)
-    q = args.block_rows or default_block_rows(20)
+    q = default_block_rows(20) if args.block_rows is None else args.block_rows
     prep = preprocess(data.u, data.y, data.dt, fit_options(args, data))
     values = singular_values(prep.u, prep.y, q, args.count)
     if args.plot:

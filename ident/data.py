@@ -244,7 +244,7 @@ def window(total: int, dt: float, start: float | None, duration: float | None,
         return i0, total - i0
     duration = float(duration)
     if not np.isfinite(duration) or duration <= 0:
-        raise DataError(f"--duration must be positive, got {duration}")
+        raise DataError(f"--duration must be a finite positive number of seconds, got {duration}")
     count = int(round(duration / dt))
     if count < 1:
         raise DataError(f"--duration {duration:g} s is shorter than one sample")

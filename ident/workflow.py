@@ -104,6 +104,8 @@ def mode_table(model: Model, u: np.ndarray, *, stabilize: bool = False,
     ``options`` overrides the recorded preprocessing; when it computes new scale
     factors, the outputs ``y`` they come from are needed too.
     """
+    if y is not None:
+        as_signals(u, y)  # the refusals fit and validate make: NaNs, a constant input
     if options is None:
         options = recorded_options(model)
     elif options.scale and options.scales is None:

@@ -234,6 +234,8 @@ def test_rig_info_and_recover_keep_nan_samples_as_recorded(capsys, files, tmp_pa
     (["fit", "short", "--order", "4"], "needs at least"),
     (["fit", "constant", "--order", "4"], "constant"),
     (["svd", "constant"], "constant"),
+    (["svd", "good", "--block-rows", "0"], "block rows"),
+    (["modes", "model", "--data", "constant"], "constant"),
     (["sweep", "good", "--orders", "20-13"], "backwards"),
     (["sweep", "good", "--orders", "0-3"], "positive"),
     (["sweep", "good", "--orders", "a-b"], "cannot read orders"),
