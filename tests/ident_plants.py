@@ -36,19 +36,22 @@ class Plant:
 
     def simulate(self, u: np.ndarray, x0=None) -> np.ndarray:
         """The plain state recursion (the reference the identifier is checked against)."""
-        x = np.zeros(self.order) if x0 is None else np.array(x0, dtype=float)
-        y = np.empty((u.shape[0], self.C.shape[0]))
-        for k in range(u.shape[0]):
-            y[k] = self.C @ x + self.D @ u[k]
-            x = self.A @ x + self.B @ u[k]
-        return y
+        return response(self.A, self.B, self.C, self.D, u, x0)
 
 
-def modal_plant(pairs, reals=(), r: int = 1, m: int = 1, rate: float = 100.0,
-                seed: int = 0, d=None) -> Plant:
-    """A plant with damped pairs ``(f Hz, zeta)`` and real poles (rad/s), ``r`` in, ``m`` out."""
-    rng = np.random.default_rng(seed)
-    dt = 1.0 / rate
+def response(a, b, c, d, u, x0=None) -> np.ndarray:
+    """Reference simulation by the plain state recursion."""
+    x = np.zeros(a.shape[0]) if x0 is None else np.array(x0, dtype=float)
+    y = np.empty((u.shape[0], c.shape[0]))
+    for k in range(u.shape[0]):
+        y[k] = c @ x + d @ u[k]
+        x = a @ x + b @ u[k]
+    return y
+
+
+def continuous_blocks(pairs, reals, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The block-diagonal continuous A of damped pairs and real poles, and its true
+    discrete eigenvalues at step ``dt``."""
     blocks, lam = [], []
     for f, z in pairs:
         w = 2 * np.pi * f
@@ -58,7 +61,24 @@ def modal_plant(pairs, reals=(), r: int = 1, m: int = 1, rate: float = 100.0,
     for p in reals:
         blocks.append(np.array([[p]]))
         lam.append(np.exp(p * dt))
-    ac = scipy.linalg.block_diag(*blocks)
+    return scipy.linalg.block_diag(*blocks), np.array(lam)
+
+
+def zoh(ac: np.ndarray, bc: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretisation of ``(ac, bc)``."""
+    n, r = bc.shape
+    big = np.zeros((n + r, n + r))
+    big[:n, :n], big[:n, n:] = ac * dt, bc * dt
+    e = scipy.linalg.expm(big)
+    return e[:n, :n], e[:n, n:]
+
+
+def modal_plant(pairs, reals=(), r: int = 1, m: int = 1, rate: float = 100.0,
+                seed: int = 0, d=None) -> Plant:
+    """A plant with damped pairs ``(f Hz, zeta)`` and real poles (rad/s), ``r`` in, ``m`` out."""
+    rng = np.random.default_rng(seed)
+    dt = 1.0 / rate
+    ac, lam = continuous_blocks(pairs, reals, dt)
     n = ac.shape[0]
     bc = np.zeros((n, r))
     k = 0
@@ -73,11 +93,9 @@ def modal_plant(pairs, reals=(), r: int = 1, m: int = 1, rate: float = 100.0,
     for f, _ in pairs:
         c[:, k + 1] /= 2 * np.pi * f  # velocities enter at the scale of positions
         k += 2
-    big = np.zeros((n + r, n + r))
-    big[:n, :n], big[:n, n:] = ac * dt, bc * dt
-    e = scipy.linalg.expm(big)
+    a, b = zoh(ac, bc, dt)
     dd = np.zeros((m, r)) if d is None else np.asarray(d, dtype=float)
-    return Plant(e[:n, :n], e[:n, n:], c, dd, dt, np.array(lam), tuple(pairs), tuple(reals))
+    return Plant(a, b, c, dd, dt, lam, tuple(pairs), tuple(reals))
 
 
 def random_input(n_samples: int, r: int = 1, seed: int = 0, hold: int = 3) -> np.ndarray:

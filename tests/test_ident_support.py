@@ -7,7 +7,7 @@ check the helpers themselves (the plant's eigenvalues, the excitation's pulses).
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
+from ident_plants import continuous_blocks, nearest, response, zoh  # noqa: F401
 
 DT = 1.0 / 300.0
 
@@ -38,16 +38,7 @@ def plant(pairs=PAIRS, reals=REALS, m: int = 4, seed: int = 3, dt: float = DT,
     Returns (A, B, C, D, lam) with lam the true discrete eigenvalues.
     """
     rng = np.random.default_rng(seed)
-    blocks, lam = [], []
-    for f, z in pairs:
-        w = 2 * np.pi * f
-        blocks.append(np.array([[0.0, 1.0], [-w * w, -2 * z * w]]))
-        s = w * (-z + 1j * np.sqrt(1 - z * z))
-        lam += [np.exp(s * dt), np.exp(np.conj(s) * dt)]
-    for p in reals:
-        blocks.append(np.array([[p]]))
-        lam.append(np.exp(p * dt))
-    ac = scipy.linalg.block_diag(*blocks)
+    ac, lam = continuous_blocks(pairs, reals, dt)
     n = ac.shape[0]
     bc = np.zeros((n, 1))
     k = 0
@@ -64,28 +55,8 @@ def plant(pairs=PAIRS, reals=REALS, m: int = 4, seed: int = 3, dt: float = DT,
         k += 2
     if gains is not None:
         c = c * np.asarray(gains, dtype=float)[None, :]
-    big = np.zeros((n + 1, n + 1))
-    big[:n, :n] = ac * dt
-    big[:n, n:] = bc * dt
-    e = scipy.linalg.expm(big)
-    a, b = e[:n, :n], e[:n, n:]
-    return a, b, c, np.zeros((m, 1)), np.array(lam)
-
-
-def response(a, b, c, d, u, x0=None):
-    """Reference simulation by the plain state recursion."""
-    x = np.zeros(a.shape[0]) if x0 is None else np.array(x0, dtype=float)
-    y = np.empty((u.shape[0], c.shape[0]))
-    for k in range(u.shape[0]):
-        y[k] = c @ x + d @ u[k]
-        x = a @ x + b @ u[k]
-    return y
-
-
-def nearest(found, true):
-    """For each true eigenvalue, the distance to the nearest found one."""
-    found = np.asarray(found)
-    return np.array([np.min(np.abs(found - t)) for t in true])
+    a, b = zoh(ac, bc, dt)
+    return a, b, c, np.zeros((m, 1)), lam
 
 
 def rig_data(n_samples: int = 1500, noise: float = 0.0, seed: int = 1, level: float = 1.5,
