@@ -210,7 +210,7 @@ def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
                 res.trip = Trip("write-error", f"writing the command failed at "
                                                f"t = {tick / rate_hz:.3f} s ({exc})")
                 break
-            sample(tick, tick / rate_hz, cmd, ref, a0, a1, a2, a3, info.wall_time_ns)
+            sample(tick, tick / rate_hz, cmd, ref, a0, a1, a2, a3, wall_ns)
             if timed:
                 if i >= starts.size:
                     starts = np.concatenate((starts, np.zeros_like(starts)))
@@ -229,7 +229,7 @@ def run_loop(backend: Backend, controller: Controller, safety: SafetySupervisor,
                                               starts[max(0, i - status_every):i]
                                               if timed else starts[:0], period_s, tick, rate_hz,
                                               timed, status_extra),
-                                      info.wall_time_ns)
+                                      wall_ns)
             if progress is not None and i >= next_progress:
                 next_progress += max(1, n_ticks // 20)
                 progress(i, n_ticks)
