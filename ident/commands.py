@@ -239,11 +239,18 @@ def cmd_stabilization(args) -> int:
     return 0
 
 
+def _preprocess_override(args, model: Model, data):
+    """The preprocessing the user asked for on the command line, or None to take the one
+    recorded in the model (``modes`` and ``reduce`` reuse the fit's preprocessing)."""
+    if args.preprocess or args.no_preprocess:
+        return model_options(args, model, data)
+    return None
+
+
 def cmd_modes(args) -> int:
     model = load_model(args.model)
     data = load(args, args.data, *_fit_window(model, args), model=model)
-    options = model_options(args, model, data) if (args.preprocess or args.no_preprocess) \
-        else None
+    options = _preprocess_override(args, model, data)
     table = mode_table(model, data.u, stabilize=args.stabilize, options=options, y=data.y)
     if args.json:
         emit_json(table.to_json())
@@ -266,8 +273,7 @@ def cmd_reduce(args) -> int:
     keep = parse_labels(args.keep) if args.keep is not None else None
     auto = AutoOptions(_tolerances(args), args.min_fraction, args.mrm_share, args.max_order)
     x0 = args.x0 or ("estimate" if model.source.get("estimate_x0") else "zero")
-    options = model_options(args, model, data) if (args.preprocess or args.no_preprocess) \
-        else None
+    options = _preprocess_override(args, model, data)
     red = reduce_model(model, data.u, data.y, keep=keep, by=args.by, order=args.order,
                        update=args.update, stabilize=args.stabilize, options=options,
                        auto=auto, x0=x0)
