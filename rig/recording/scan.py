@@ -30,6 +30,7 @@ import numpy as np
 import zstandard
 
 from ..errors import RecordingError
+from . import chunk_batch
 from . import mcap_records as rec
 from .mcap_records import CorruptRecord, Fields, Op
 from .schemas import (
@@ -160,17 +161,26 @@ class Scan:
         self._short_runs = 0
         self._heads = np.zeros((0, 11), np.uint8)  # first 11 bytes of an io record
         self._long_runs = 0
+        self._batches: chunk_batch.Batches | None = None
+        self._hint: chunk_batch.Job | None = None  # the chunk a MessageIndex would follow
 
     # -- the top level ------------------------------------------------------------
 
     def run(self, data: bytes) -> None:
         """Read every record of ``data``, resynchronising past damage."""
+        try:
+            self._run(data)
+        finally:
+            self.close_batches()
+
+    def _run(self, data: bytes) -> None:
         n = len(data)
         self._read_summary(data)
         pos = len(rec.MAGIC)
         while pos < n:
             if pos == self.summary_start:
                 # the summary was read already, and the footer after it checked
+                self.drain()
                 self.footer = True
                 if not data.endswith(rec.MAGIC):
                     self._damage(n - 8, n, "the closing magic bytes are damaged", kept=True)
@@ -178,12 +188,17 @@ class Scan:
                 break
             end = self._frame(data, pos, n, strict=False)
             if end is None:
+                self.drain()
                 pos = self._damaged_at(data, pos, n)
                 if pos < 0:
                     pos = n if self.truncated_at is None else self.truncated_at
                     break
                 continue
             op = data[pos]
+            if self.defer(data, op, pos, end):
+                pos = end
+                continue
+            self.drain()
             if op == Op.FOOTER:
                 self.footer = True
                 if data[end:end + 8] != rec.MAGIC:
@@ -202,11 +217,57 @@ class Scan:
                 self.damaged_records += 1
                 self._damage(pos, end, f"a damaged record ({exc})")
             pos = end
+        self.drain()
         self.trailing = n - pos
         ends_damaged = bool(self.damage) and self.damage[-1].end == n
         if not self.footer and self.truncated_at is None and not ends_damaged:
             self.truncated_at = pos  # it ends without a summary or footer
         self._flush_slow()
+
+    # -- the fast path of chunks (rig/recording/chunk_batch.py) ---------------------
+
+    def defer(self, data, op: int, pos: int, end: int) -> bool:
+        """Leave the framed record ``data[pos:end]`` to the batched chunk path when it is a
+        chunk of the common kind (or a MessageIndex after one); True when taken.
+
+        The caller :meth:`drain` s the batches before any other record, so samples,
+        statuses and damage notes stay in file order.
+        """
+        if op == Op.MESSAGE_INDEX:
+            # a MessageIndex carries nothing the recording needs (``_record`` skips it);
+            # after a deferred chunk it tells where that chunk's other messages are
+            if self._hint is not None:
+                chunk_batch.add_index_hint(self._hint, data, pos, end, self.io_ids)
+            return True
+        self._hint = None
+        if op != Op.CHUNK or not self.fast or len(self.io_ids) != 1:
+            return False
+        job = chunk_batch.chunk_job(data, pos, end)
+        if job is None:
+            return False
+        if self._batches is None:
+            self._batches = chunk_batch.Batches(self)
+        self._batches.add(data, job)
+        self._hint = job
+        return True
+
+    def drain(self) -> None:
+        """Decode every chunk deferred so far."""
+        self._hint = None
+        if self._batches is not None:
+            self._batches.drain()
+
+    def close_batches(self) -> None:
+        """Decode what is deferred and stop the batches' worker thread."""
+        self._hint = None
+        if self._batches is not None:
+            batches, self._batches = self._batches, None
+            batches.close()
+
+    @property
+    def undecoded_from(self) -> int | None:
+        """File offset of the first deferred chunk not decoded yet (None if none)."""
+        return None if self._batches is None else self._batches.first_pos
 
     def _io_by_layout(self, buf, pos: int, n: int, base: int | None = None) -> bool:
         """Read a /rig/io message whose length field alone is damaged.

@@ -32,6 +32,7 @@ def _records(scan: Scan, data, chunk_samples: int) -> Iterator[np.ndarray]:
     n = len(data)
     pos = len(rec.MAGIC)
     pending = 0
+    read_at = scan.n_read  # samples read when the last piece was handed over
     released = 0
     while pos < n:
         released = _release(data, released, pos)
@@ -54,16 +55,19 @@ def _records(scan: Scan, data, chunk_samples: int) -> Iterator[np.ndarray]:
                 pending += k
                 if pending >= chunk_samples:
                     yield _take(scan)
-                    pending = 0
+                    pending, read_at = 0, scan.n_read
                 continue
         try:
             scan._record(op, data, pos, end, in_chunk=False)
         except CorruptRecord:
             scan.damaged_records += 1
         pos = end
-        if sum(len(p) for p in scan.parts) // _REC + len(scan._slow) >= chunk_samples:
+        # every sample read since the last piece (from chunks, by the fast or the
+        # per-record path) counts: n_read, not a sum over the parts held (that sum grew
+        # with the piece and cost more than the reading itself)
+        if scan.n_read - read_at >= chunk_samples:
             yield _take(scan)
-            pending = 0
+            pending, read_at = 0, scan.n_read
     scan.trailing = n - pos
     yield _take(scan)
 
