@@ -134,6 +134,8 @@ class Batches:
         self.inflight: tuple[list[Job], Future | tuple] | None = None
         self.data = None
         self._pool: ThreadPoolExecutor | None = None
+        #: uncompressed bytes per batch (a stream of small pieces asks for less)
+        self.limit_bytes = BATCH_BYTES
 
     @property
     def first_pos(self) -> int | None:
@@ -146,7 +148,7 @@ class Batches:
         self.data = data
         self.pending.append(job)
         self.pending_bytes += job.size
-        if len(self.pending) >= BATCH_CHUNKS or self.pending_bytes >= BATCH_BYTES:
+        if len(self.pending) >= BATCH_CHUNKS or self.pending_bytes >= self.limit_bytes:
             self._submit()
 
     @property
@@ -219,22 +221,31 @@ class Batches:
             bad_rows = np.flatnonzero(~ok)
             failed = set((np.searchsorted(np.asarray(row_of), bad_rows, side="right") - 1
                           ).tolist())
+        # the batch's samples go to the scan as few parts as possible: one view of ``io``
+        # per stretch of consecutive chunks read here (only a chunk left to the per-chunk
+        # path breaks a stretch; other messages add no samples)
+        first = 0  # first row of the open stretch
+
+        def close_stretch(upto: int) -> None:
+            if upto > first:
+                scan._flush_slow()
+                scan.parts.append(io[first * _REC:upto * _REC])
+
         for i, (job, plan) in enumerate(zip(jobs, plans, strict=True)):
             if plan is None or i in failed:
+                close_stretch(row_of[i])
+                first = row_of[i + 1] if i + 1 < len(row_of) else rows
                 scan._chunk(self.data, job.pos, job.end)  # the reference path
                 continue
-            row = row_of[i]
             for kind, a, b in plan:
                 if kind:
                     k = (b - a) // _REC
-                    scan._flush_slow()
-                    scan.parts.append(io[row * _REC:(row + k) * _REC])
                     scan.n_read += k
                     scan.counts[cid] += k
-                    row += k
                 else:
                     scan._record(MESSAGE_OPCODE, buf, a, b, in_chunk=True)
             scan.chunks += 1
+        close_stretch(rows)
 
     def _plan(self, buf: bytes, offset: int, job: Job) -> list[tuple[int, int, int]] | None:
         """The predicted records of the chunk at ``buf[offset:offset + size]``.

@@ -348,8 +348,9 @@ def read_recording(path: str | os.PathLike, *, fast: bool = True) -> Recording:
         scan.damage.append(Damage(0, len(rec.MAGIC), header_note, 0, kept=True))
     scan.run(data)
     del data
-    raw = scan.samples()
-    n = len(raw)
+    # one contiguous array per field, straight from the record bytes
+    raw = scan.columns()
+    n = len(raw["tick"])
     if n == 0:
         lost = [d for d in scan.damage if not d.kept]
         if lost:
@@ -388,10 +389,9 @@ def read_recording(path: str | os.PathLike, *, fast: bool = True) -> Recording:
         note_ticks = note_ticks[keep_at]
         if bad[0]:
             note_ticks[: int(np.argmin(bad))] = note_ticks[int(np.argmin(bad))]
-        raw = raw[~bad]
-        n = len(raw)
-    file_ticks = raw["tick"].astype(np.uint64)
-    tick = file_ticks
+        raw = {name: values[~bad] for name, values in raw.items()}
+        n = len(raw["tick"])
+    tick = raw["tick"]
     order = None
     if n > 1 and bool(np.any(tick[1:] < tick[:-1])):
         order = np.argsort(tick, kind="stable")
@@ -413,8 +413,10 @@ def read_recording(path: str | os.PathLike, *, fast: bool = True) -> Recording:
         ("publish_time", np.int64),
         ("log_time", np.int64),
     ]:
-        values = raw[name] if order is None else raw[name][order]
-        columns[name] = np.ascontiguousarray(values, dtype=dtype)
+        values = raw.pop(name) if order is None else raw.pop(name)[order]
+        # the times are uint64 in the record: the same bits as int64 (no copy)
+        columns[name] = values.view(dtype) if values.dtype.itemsize == 8 and \
+            values.dtype.kind in "iu" else np.ascontiguousarray(values, dtype=dtype)
     publish = columns.pop("publish_time")
     log = columns.pop("log_time")
     raw = None  # the decompressed chunks can go now

@@ -162,6 +162,8 @@ class Scan:
         self._heads = np.zeros((0, 11), np.uint8)  # first 11 bytes of an io record
         self._long_runs = 0
         self._batches: chunk_batch.Batches | None = None
+        #: uncompressed chunk bytes decoded together at most (see chunk_batch.py)
+        self.batch_bytes = chunk_batch.BATCH_BYTES
         self._hint: chunk_batch.Job | None = None  # the chunk a MessageIndex would follow
 
     # -- the top level ------------------------------------------------------------
@@ -247,6 +249,7 @@ class Scan:
             return False
         if self._batches is None:
             self._batches = chunk_batch.Batches(self)
+            self._batches.limit_bytes = self.batch_bytes
         self._batches.add(data, job)
         self._hint = job
         return True
@@ -803,6 +806,27 @@ class Scan:
         return skipped
 
     # -- results ------------------------------------------------------------------
+
+    def columns(self, names: tuple[str, ...] | None = None,
+                dtype: np.dtype | None = None) -> dict[str, np.ndarray]:
+        """The /rig/io samples read, one contiguous array per field, in file order.
+
+        Filled part by part straight from the record bytes (no joined copy of the
+        records first); ``dtype`` (e.g. float64) for every field, else each field's own.
+        """
+        names = IO_RECORD_DTYPE.names if names is None else names
+        self._flush_slow()
+        views = [p.view(IO_RECORD_DTYPE) for p in self.parts]
+        total = sum(len(v) for v in views)
+        out = {name: np.empty(total, dtype or IO_RECORD_DTYPE.fields[name][0])
+               for name in names}
+        at = 0
+        for v in views:
+            k = len(v)
+            for name in names:
+                out[name][at:at + k] = v[name]
+            at += k
+        return out
 
     def samples(self) -> np.ndarray:
         """Every /rig/io sample read, as one IO_RECORD_DTYPE array in file order."""

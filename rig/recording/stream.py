@@ -19,7 +19,7 @@ from ..errors import RecordingError
 from . import mcap_records as rec
 from .reader import DEFAULT_SAMPLE_RATE_HZ, _lost_note, _rate
 from .scan import _REC, _U64, MESSAGE_OPCODE, CorruptRecord, IO_RECORD_LENGTH, Op, Scan
-from .schemas import OUTPUT_FIELDS
+from .schemas import IO_RECORD_DTYPE, OUTPUT_FIELDS
 
 #: samples per piece by default (about 5 MB of arrays)
 CHUNK_SAMPLES = 1 << 17
@@ -27,49 +27,65 @@ CHUNK_SAMPLES = 1 << 17
 __all__ = ["CHUNK_SAMPLES", "SampleStream"]
 
 
-def _records(scan: Scan, data, chunk_samples: int) -> Iterator[np.ndarray]:
-    """The top-level loop of ``Scan.run``, yielding the samples read so far now and then."""
+def _records(scan: Scan, data, chunk_samples: int, fields: tuple[str, ...]
+             ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """The top-level loop of ``Scan.run``, yielding the samples read so far now and then.
+
+    Chunks of the common kind go to the scan's batched path (``Scan.defer``); the
+    batches are drained before any other record and before a piece is handed over.
+    """
     n = len(data)
     pos = len(rec.MAGIC)
-    pending = 0
+    # batches of chunks no larger than a piece, so a piece is handed over in time
+    scan.batch_bytes = max(1, min(scan.batch_bytes, chunk_samples * _REC))
     read_at = scan.n_read  # samples read when the last piece was handed over
     released = 0
-    while pos < n:
-        released = _release(data, released, pos)
-        if pos + 9 > n:
-            break
-        op = data[pos]
-        length = _U64.unpack_from(data, pos + 1)[0]
-        end = pos + 9 + length
-        if op == 0 or end > n:
-            break
-        if op == Op.FOOTER:
-            if data[end:end + 8] == rec.MAGIC:
-                scan.footer = True
-                pos = end + 8
-            break
-        if op == MESSAGE_OPCODE and length == IO_RECORD_LENGTH and scan._fast_here(data, pos):
-            k = scan._io_run(data, pos, n)
-            if k:
-                pos += k * _REC
-                pending += k
-                if pending >= chunk_samples:
-                    yield _take(scan)
-                    pending, read_at = 0, scan.n_read
+    try:
+        while pos < n:
+            undecoded = scan.undecoded_from
+            released = _release(data, released, pos if undecoded is None else min(pos, undecoded))
+            if pos + 9 > n:
+                break
+            op = data[pos]
+            length = _U64.unpack_from(data, pos + 1)[0]
+            end = pos + 9 + length
+            if op == 0 or end > n:
+                break
+            if scan.defer(data, op, pos, end):
+                pos = end
+                # every sample read since the last piece counts (n_read, not a sum over
+                # the parts held: that sum grew with the piece)
+                if scan.n_read - read_at >= chunk_samples:
+                    yield _take(scan, fields)
+                    read_at = scan.n_read
                 continue
-        try:
-            scan._record(op, data, pos, end, in_chunk=False)
-        except CorruptRecord:
-            scan.damaged_records += 1
-        pos = end
-        # every sample read since the last piece (from chunks, by the fast or the
-        # per-record path) counts: n_read, not a sum over the parts held (that sum grew
-        # with the piece and cost more than the reading itself)
-        if scan.n_read - read_at >= chunk_samples:
-            yield _take(scan)
-            pending, read_at = 0, scan.n_read
-    scan.trailing = n - pos
-    yield _take(scan)
+            scan.drain()
+            if op == Op.FOOTER:
+                if data[end:end + 8] == rec.MAGIC:
+                    scan.footer = True
+                    pos = end + 8
+                break
+            if op == MESSAGE_OPCODE and length == IO_RECORD_LENGTH and scan._fast_here(data, pos):
+                k = scan._io_run(data, pos, n)
+                if k:
+                    pos += k * _REC
+                    if scan.n_read - read_at >= chunk_samples:
+                        yield _take(scan, fields)
+                        read_at = scan.n_read
+                    continue
+            try:
+                scan._record(op, data, pos, end, in_chunk=False)
+            except CorruptRecord:
+                scan.damaged_records += 1
+            pos = end
+            if scan.n_read - read_at >= chunk_samples:
+                yield _take(scan, fields)
+                read_at = scan.n_read
+        scan.close_batches()
+        scan.trailing = n - pos
+        yield _take(scan, fields)
+    finally:
+        scan.close_batches()
 
 
 #: bytes of the map read and handed over before they are released from memory
@@ -92,11 +108,23 @@ def _release(data, released: int, pos: int) -> int:
     return end
 
 
-def _take(scan: Scan) -> np.ndarray:
+def _take(scan: Scan, fields: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The samples read so far: their ticks and a ``(k, len(fields))`` float array, copied
+    out of the records (so the decompressed chunks or the map can go)."""
     scan._flush_slow()
-    out = scan.samples().copy()  # a copy: the decompressed chunk or the map can go
+    views = [p.view(IO_RECORD_DTYPE) for p in scan.parts]
     scan.parts = []
-    return out
+    total = sum(len(v) for v in views)
+    tick = np.empty(total, np.uint64)
+    piece = np.empty((total, len(fields)))
+    at = 0
+    for v in views:
+        k = len(v)
+        tick[at:at + k] = v["tick"]
+        for j, name in enumerate(fields):
+            piece[at:at + k, j] = v[name]
+        at += k
+    return tick, piece
 
 
 class SampleStream:
@@ -158,10 +186,9 @@ class SampleStream:
                 last_tick = None
                 first_tick = None
                 total = 0
-                for raw in _records(scan, data, self.chunk_samples):
-                    if not len(raw):
+                for tick, piece in _records(scan, data, self.chunk_samples, self.fields):
+                    if not len(tick):
                         continue
-                    tick = raw["tick"]
                     if ((last_tick is not None and tick[0] <= last_tick)
                             or np.any(tick[1:] <= tick[:-1])):
                         raise RecordingError(f"{path}: its samples are not in tick order; read "
@@ -185,10 +212,7 @@ class SampleStream:
                     if first_tick is None:
                         first_tick = int(tick[0])
                     last_tick = tick[-1]
-                    total += len(raw)
-                    piece = np.column_stack([np.asarray(raw[f], dtype=float)
-                                             for f in self.fields])
-                    del raw
+                    total += len(tick)
                     yield piece
         if total == 0:
             raise RecordingError(f"{path} has no samples on /rig/io.")
