@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import DataError, ModelFileError, OrderError
-from .hankel import HankelProducts, _split, lag_sums, products_from_edges
+from .hankel import HankelProducts, _split, products_from_edges
 from .lstsq import InputFit, solve_input_matrix
 from .modal import ModalForm, modal_decomposition
 from .moments import Chunks, moments_from_chunks, reblock
@@ -193,40 +193,118 @@ def preprocessed(chunks: Chunks, dt: float, options: PreprocessOptions
     return source, scales, offsets
 
 
-class _LagPass:
-    """Lag sums of ``z = [y, u]`` over pieces, and the record's first and last samples."""
+#: the streamed lag sums cut the record into blocks of ``q / STREAM_LAG_SPLIT`` samples: each
+#: block against itself (a symmetric product, half the work) and the next
+#: ``STREAM_LAG_SPLIT`` blocks covers every lag below ``q``, so the products cost
+#: ``(S + 1/2) / S`` of those needed instead of :func:`ident.hankel.lag_sums`'s 2 (its
+#: ``LAG_SPLIT = 1`` keeps the in-memory rounding); equal to it to rounding
+STREAM_LAG_SPLIT = 2
 
-    def __init__(self, q: int) -> None:
-        self.q = q
-        self.lags: np.ndarray | None = None
+
+class _LagPass:
+    """Lag sums of ``z = [y, u]`` over pieces, and the record's first and last samples.
+
+    The blocks run on across the pieces (a piece's last, incomplete blocks wait for the
+    next), so there is no seam to correct and the accumulator is reduced to lag sums
+    once, at the end; ``(q p) x ((S + 1) q p / S)`` doubles whatever the record's length.
+    """
+
+    def __init__(self, q: int, split: int | None = None) -> None:
+        self.q = int(q)
+        self.split = max(1, min(self.q, int(split or STREAM_LAG_SPLIT)))
+        self.span = -(-self.q // self.split)
+        self.acc: np.ndarray | None = None
         self.head: np.ndarray | None = None
-        self.carry: np.ndarray | None = None
+        self.held: np.ndarray | None = None  # samples of the blocks not yet summed
         self.n_samples = 0
+        self._lags: np.ndarray | None = None
+        self._end: np.ndarray | None = None
 
     def __call__(self, u: np.ndarray, y: np.ndarray) -> None:
-        q = self.q
-        z = np.hstack([y, u])
-        if z.shape[0] == 0:
+        q, span, split = self.q, self.span, self.split
+        k = y.shape[0]
+        if k == 0:
             return
-        if np.any(~np.isfinite(z)):
-            k, ch = np.argwhere(~np.isfinite(z))[0]
-            raise DataError(f"sample {self.n_samples + k} of the record is not finite (column "
+        m = y.shape[1]
+        p = m + u.shape[1]
+        if self.acc is None:
+            self.acc = np.zeros((span * p, (split + 1) * span * p))
+            self.held = np.zeros((0, p))
+        bad = ~np.isfinite(y)
+        bad_u = ~np.isfinite(u)
+        if bad.any() or bad_u.any():
+            z = np.hstack([y, u])
+            i, ch = np.argwhere(~np.isfinite(z))[0]
+            raise DataError(f"sample {self.n_samples + i} of the record is not finite (column "
                             f"{ch + 1})")
-        # lag sums of [carry, z] less those of carry alone: the pairs across the seam
-        joined = z if self.carry is None else np.vstack([self.carry, z])
-        part = lag_sums(joined, q)
-        if self.carry is not None:
-            part -= lag_sums(self.carry, q)
-        self.lags = part if self.lags is None else self.lags + part
+        held = self.held.shape[0]
+        buf = np.empty((held + k, p))
+        buf[:held] = self.held
+        buf[held:, :m] = y
+        buf[held:, m:] = u
         if self.head is None or self.head.shape[0] < q - 1:
-            have = self.head if self.head is not None else np.zeros((0, z.shape[1]))
-            self.head = np.vstack([have, z[: q - 1 - have.shape[0]]])
-        self.carry = joined[-(q - 1):] if q > 1 else joined[:0]
-        self.n_samples += z.shape[0]
+            have = self.head if self.head is not None else np.zeros((0, p))
+            self.head = np.vstack([have, buf[held:][: q - 1 - have.shape[0]]])
+        self.n_samples += k
+        self._lags = None
+        self.held = self._sum_blocks(buf, final=False)
+
+    def _sum_blocks(self, buf: np.ndarray, final: bool) -> np.ndarray:
+        """Add the products of every block of ``buf`` whose following blocks are there (all
+        of them when ``final``: zeros follow the record); returns the samples left."""
+        span, split, p = self.span, self.split, buf.shape[1]
+        width = span * p
+        n_full = buf.shape[0] // span
+        if final:
+            n_head = -(-buf.shape[0] // span)
+            padded = np.zeros(((n_head + split) * span, p))
+            padded[: buf.shape[0]] = buf
+            buf, n_full = padded, n_head + split
+        else:
+            n_head = n_full - split
+        if n_head <= 0:
+            return buf if not final else buf[:0]
+        blocks = buf[: n_full * span].reshape(n_full, width)
+        head = blocks[:n_head]
+        acc = self.acc
+        acc[:, :width] += head.T @ head  # symmetric: BLAS does half the work
+        for i in range(1, split + 1):
+            acc[:, i * width:(i + 1) * width] += head.T @ blocks[i:i + n_head]
+        return buf[n_head * span:].copy()
+
+    def _finish(self) -> None:
+        if self._lags is not None:
+            return
+        q, span, split = self.q, self.span, self.split
+        held = self.held
+        p = held.shape[1]
+        self._end = held[max(0, held.shape[0] - (q - 1)):].copy() if q > 1 else held[:0]
+        if self._end.shape[0] < q - 1:
+            raise DataError(f"the record has {self.n_samples} samples, too few for {q} block "
+                            "rows")
+        acc = self.acc.copy()
+        saved, self.acc = self.acc, acc
+        self._sum_blocks(held, final=True)
+        self.acc = saved
+        win = split + 1
+        acc = np.ascontiguousarray(acc.reshape(span, p, win * span, p).transpose(1, 3, 0, 2))
+        # G(l)[a, b] = sum_t acc[a, b, t, t + l]: a strided view walks those diagonals
+        s0, s1, s2, s3 = acc.strides
+        diagonals = np.lib.stride_tricks.as_strided(
+            acc, shape=(p, p, q, span), strides=(s0, s1, s3, s2 + s3), writeable=False)
+        self._lags = np.ascontiguousarray(diagonals.sum(axis=3).transpose(2, 0, 1))
+
+    @property
+    def lags(self) -> np.ndarray:
+        """``G(l)`` for ``l < q``, shape (q, p, p) (:func:`ident.hankel.lag_sums`)."""
+        self._finish()
+        return self._lags
 
     @property
     def end(self) -> np.ndarray:
-        return self.carry
+        """The record's last ``q - 1`` samples."""
+        self._finish()
+        return self._end
 
 
 def _decompose(lp: _LagPass, m: int, q: int, count: int) -> tuple[np.ndarray, np.ndarray]:
