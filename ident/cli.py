@@ -6,7 +6,7 @@
               [--out MODEL.json] [--json]
     ident sweep FILE --orders 13-20 [--block-rows Q|5n] [--json]
     ident svd FILE [--block-rows Q] [--count 50] [--plot PNG] [--json]
-    ident stabilization FILE --orders 4-40 [--block-rows Q] [--plot PNG] [--json]
+    ident stabilization FILE --orders 4-40 [--block-rows Q] [--plot PNG] [--json] [--stream]
     ident modes MODEL.json --data FILE [--stabilize] [--json]
     ident reduce MODEL.json --data FILE (--keep 1/2,7/8,9/10,13 | --by mrm|msv --order N
               | --by auto) [--update B|C|none] [--stabilize] [--out MODEL.json] [--plot PNG]
@@ -271,6 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
     _data_args(p, "default 0")
     _prep_args(p)
     p.add_argument("--json", action="store_true")
+    _stream_arg(p)
 
     p = _add(sub, "modes", "MRM and MSV of every mode (Tables 5, 7, 9)", commands.cmd_modes)
     p.add_argument("model", metavar="MODEL.json")

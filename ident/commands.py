@@ -276,11 +276,15 @@ def _stream_options(args) -> PreprocessOptions:
     return opts
 
 
-def _streamed(args, orders, block_rows) -> tuple[int, list]:
-    """``ident fit/sweep --stream``: the recording read piece by piece (:mod:`ident.stream`)."""
+def _stream_source(args, block_rows):
+    """The recording of ``--stream`` piece by piece, preprocessed as the flags say.
+
+    Returns ``(path, chunks, stream, dt, options, scales, offsets)``; ``dt`` is a number
+    or, when the rate is known only after a pass, a callable; ``scales`` is None without
+    preprocessing.
+    """
     from .data import recording_chunks
-    from .model_file import RIG_INPUTS, RIG_OUTPUTS, model_from_modal
-    from .stream import preprocessed, sweep_stream
+    from .stream import preprocessed
 
     path = Path(args.file)
     if path.suffix.lower() != ".mcap":
@@ -309,11 +313,21 @@ def _streamed(args, orders, block_rows) -> tuple[int, list]:
         for _ in chunks():  # a first pass: the rate (and the spilled samples for the others)
             pass
     dt = 1.0 / (rate or stream.sample_rate_hz) if options.enabled else None
-    scales = None
+    scales = offsets = None
     if options.enabled:
         chunks, scales, offsets = preprocessed(chunks, dt, options)
-    results = sweep_stream(chunks, dt if dt else (lambda: 1.0 / (rate or stream.sample_rate_hz)),
-                           orders, block_rows, estimate_d=args.feedthrough,
+    else:
+        dt = lambda: 1.0 / (rate or stream.sample_rate_hz)  # noqa: E731
+    return path, chunks, stream, dt, options, scales, offsets
+
+
+def _streamed(args, orders, block_rows) -> tuple[int, list]:
+    """``ident fit/sweep --stream``: the recording read piece by piece (:mod:`ident.stream`)."""
+    from .model_file import RIG_INPUTS, RIG_OUTPUTS, model_from_modal
+    from .stream import sweep_stream
+
+    path, chunks, stream, dt, options, scales, offsets = _stream_source(args, block_rows)
+    results = sweep_stream(chunks, dt, orders, block_rows, estimate_d=args.feedthrough,
                            estimate_x0=args.x0 == "estimate")
     if stream.lost_note:
         note(f"{path}: {stream.lost_note}")
@@ -401,6 +415,8 @@ def _clustering(args) -> ClusterOptions:
 
 @speaks_flags
 def cmd_stabilization(args) -> int:
+    if getattr(args, "stream", False):
+        return _stabilization_streamed(args)
     data = load(args, args.file, args.start, args.duration)
     orders = parse_orders(args.orders)
     prep = preprocess(data.u, data.y, data.dt, fit_options(args, data))
@@ -417,6 +433,34 @@ def cmd_stabilization(args) -> int:
         emit_json(stabilization_json(diagram))
     else:
         print(report.stabilization_text(diagram, data))
+        if args.plot:
+            print(f"plot written to {args.plot}")
+    return 0
+
+
+def _stabilization_streamed(args) -> int:
+    """``ident stabilization --stream``: the diagram's lag sums gathered piece by piece."""
+    from types import SimpleNamespace
+
+    from .stream import stabilization_stream
+
+    path, chunks, stream, dt, options, _, _ = _stream_source(args, args.block_rows)
+    diagram = stabilization_stream(chunks, dt, parse_orders(args.orders), args.block_rows,
+                                   tolerances=_tolerances(args), min_count=args.min_count,
+                                   clustering=_clustering(args), mrm_fraction=args.mrm_share)
+    if stream.lost_note:
+        note(f"{path}: {stream.lost_note}")
+    if args.plot:
+        from .plots import plot_stabilization
+
+        plot_stabilization(diagram, args.plot, None,
+                           title=f"{path.name}: stabilisation diagram, q = {diagram.block_rows}")
+    if args.json:
+        emit_json(stabilization_json(diagram))
+    else:
+        window = SimpleNamespace(samples=diagram.samples, duration=diagram.samples * diagram.dt,
+                                 start=0.0, path=f"{path}, streamed")
+        print(report.stabilization_text(diagram, window))
         if args.plot:
             print(f"plot written to {args.plot}")
     return 0

@@ -35,7 +35,8 @@ from .preprocess import PreprocessOptions, rest_length
 from .orse import (N_SINGULAR_VALUES, check_order, default_block_rows, leading_eig, reduced_r,
                    shift_invariance)
 
-__all__ = ["StreamFit", "fit_stream", "preprocessed", "reblock", "sweep_stream"]
+__all__ = ["StreamFit", "fit_stream", "preprocessed", "reblock", "stabilization_stream",
+           "sweep_stream"]
 
 
 @dataclass(frozen=True)
@@ -355,18 +356,8 @@ def sweep_stream(chunks: Chunks, dt: float | Callable[[], float], orders: Sequen
     list of StreamFit
         Equal to :func:`ident.orse.orse` at each order on the whole record, to rounding.
     """
-    orders = [int(n) for n in orders]
-    if not orders:
-        raise OrderError("no model orders given")
-    q = default_block_rows(max(orders)) if block_rows is None else int(block_rows)
-    if q < 2:
-        raise OrderError(f"block rows q = {q} must be greater than the order")
-    lp = _LagPass(q)
-    stats = moments_from_chunks(chunks, each=lp)  # one pass: statistics and lag sums
+    orders, q, stats, sv, vectors = _first_pass(chunks, orders, block_rows, n_singular_values)
     r, m = stats.r, stats.m
-    for n in orders:
-        check_order(n, q, stats.n_samples, r)
-    sv, vectors = _decompose(lp, m, q, max(max(orders), n_singular_values))
     dt = float(dt() if callable(dt) else dt)
     out = []
     for n in orders:
@@ -395,3 +386,115 @@ def fit_stream(chunks: Chunks, dt: float | Callable[[], float], order: int,
     """
     return sweep_stream(chunks, dt, [order], block_rows, estimate_d=estimate_d,
                         estimate_x0=estimate_x0)[0]
+
+
+def _first_pass(chunks: Chunks, orders: Sequence[int], block_rows: int | None,
+                n_singular_values: int):
+    """The one pass every streamed fit starts with: statistics, lag sums, decomposition."""
+    orders = [int(n) for n in orders]
+    if not orders:
+        raise OrderError("no model orders given")
+    q = default_block_rows(max(orders)) if block_rows is None else int(block_rows)
+    if q < 2:
+        raise OrderError(f"block rows q = {q} must be greater than the order")
+    lp = _LagPass(q)
+    stats = moments_from_chunks(chunks, each=lp)  # one pass: statistics and lag sums
+    for n in orders:
+        check_order(n, q, stats.n_samples, stats.r)
+    sv, vectors = _decompose(lp, stats.m, q, max(max(orders), n_singular_values))
+    return orders, q, stats, sv, vectors
+
+
+def _mrm_stream(modal: ModalForm, chunks: Chunks) -> np.ndarray:
+    """:func:`ident.ranking.mrm` (eq 26) of ``modal`` driven by the streamed input: each
+    mode's first-order recursion carried from piece to piece, one pass."""
+    from .simulate import first_order
+
+    modes = list(modal.modes)
+    states = [0.0j if mode.is_pair else 0.0 for mode in modes]
+    totals = np.zeros((len(modes), modal.C.shape[0]))
+    count = 0
+    for u, _ in chunks():
+        u = np.asarray(u, dtype=float).reshape(len(u), -1)
+        if not len(u):
+            continue
+        for j, mode in enumerate(modes):
+            i = mode.index[0]
+            if mode.is_pair:
+                lam, drive = complex(modal.lam[i]), u @ modal.B[i]
+                eta = first_order(lam, drive, states[j])
+                resp = 2.0 * np.real(np.outer(eta, modal.C[:, i]))
+            else:
+                lam, drive = float(modal.lam[i].real), u @ modal.B[i].real
+                eta = first_order(lam, drive, states[j])
+                resp = np.outer(eta, modal.C[:, i].real)
+            states[j] = lam * eta[-1] + drive[-1]  # the state at the next piece's start
+            totals[j] += np.abs(resp).sum(axis=0)
+        count += len(u)
+    return (totals / max(count, 1)).max(axis=1) if len(modes) else np.zeros(0)
+
+
+def stabilization_stream(chunks: Chunks, dt: float | Callable[[], float], orders: Sequence[int],
+                         block_rows: int | None = None, *, tolerances=None,
+                         min_count: int | None = None, clustering=None,
+                         mrm_fraction: float | None = None, significance: bool = True):
+    """:func:`ident.stability_diagram.stabilization` of a streamed record.
+
+    The diagram's ``R`` comes from the same lag sums as :func:`sweep_stream` (one pass);
+    the significance test (MRM of each physical cluster's mode in the model of the
+    cluster's highest order, against that model's eq-40 error) takes the model's error
+    from the least-squares statistics and one more pass per such order for the MRM.
+    Parameters and result as for ``stabilization``; equal to it on the whole record, to
+    rounding.
+    """
+    from .clustering import ClusterOptions, cluster_poles, significance_share, with_significance
+    from .stability_diagram import (Pole, StabilizationDiagram, Tolerances, _order_poles,
+                                    classify)
+
+    orders = sorted({int(n) for n in orders})
+    if min_count is not None and int(min_count) < 1:
+        raise OrderError(f"the minimum count of orders must be at least 1, got {min_count}")
+    orders, q, stats, sv, vectors = _first_pass(chunks, orders, block_rows, N_SINGULAR_VALUES)
+    dt = float(dt() if callable(dt) else dt)
+    tol = tolerances or Tolerances()
+    options = clustering or ClusterOptions()
+    if min_count is not None:
+        options = ClusterOptions(options.distance, int(min_count), options.resolution_hz)
+    m, r, k = stats.m, stats.r, stats.n_samples
+    poles: list[list] = []
+    for n in orders:
+        current = _order_poles(vectors, n, m, dt)
+        poles.append(classify(current, poles[-1], tol) if poles else current)
+    grouped = cluster_poles(poles, dt, int(k), options)
+    if significance:
+        by_order: dict[int, list[int]] = {}
+        for i, c in enumerate(grouped.clusters):
+            if c.physical:
+                by_order.setdefault(c.orders[-1], []).append(i)
+        shares, limits = {}, {}
+        for n, members in by_order.items():
+            fit = _realise(vectors, sv, n, q, m, r, dt, stats, False, False)
+            modal = fit.modal
+            if mrm_fraction is None:
+                with np.errstate(all="ignore"):
+                    limit = significance_share(fit.delta_mean)
+            else:
+                limit = float(mrm_fraction)
+            values = _mrm_stream(modal, chunks)
+            top = float(values.max()) if values.size and values.max() > 0 else 1.0
+            for i in members:
+                lam = next(mb.lam for mb in grouped.clusters[i].members if mb.order == n)
+                j = int(np.argmin([abs(mo.lam - lam) if mo.lam.imag >= 0
+                                   else abs(np.conj(mo.lam) - lam) for mo in modal.modes]))
+                shares[i] = float(values[j]) / top
+                limits[i] = limit
+        grouped = with_significance(grouped, shares, limits)
+    clusters = grouped.physical
+    where = {(orders.index(mb.order), mb.index): ci for ci, c in enumerate(clusters)
+             for mb in c.members}
+    final = tuple(
+        tuple(Pole(p.order, p.lam, p.freq_hz, p.zeta, p.shape, p.cls, p.mac, where.get((i, j)))
+              for j, p in enumerate(order_poles))
+        for i, order_poles in enumerate(poles))
+    return StabilizationDiagram(tuple(orders), q, int(k), dt, sv, final, tuple(clusters), tol,
+                                grouped.min_support, grouped)

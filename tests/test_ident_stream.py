@@ -167,3 +167,76 @@ def test_cli_stream_with_the_papers_steps_equals_the_in_memory_fit(record, capsy
                        rtol=1e-9)
     model = ident.load_model(tmp_path / "m.json")
     assert model.source["streamed"] and model.source["preprocess"]["lowpass"]["mode"] == "causal"
+
+
+def _same_diagram(streamed, whole):
+    """Two stabilisation diagrams equal to rounding: every order's poles and classes, the
+    physical clusters and their support."""
+    assert streamed.orders == whole.orders and streamed.block_rows == whole.block_rows
+    assert streamed.samples == whole.samples
+    assert np.allclose(streamed.singular_values, whole.singular_values, rtol=1e-8)
+    for a_poles, b_poles in zip(streamed.poles, whole.poles, strict=True):
+        assert len(a_poles) == len(b_poles)
+        assert np.allclose([p.lam for p in a_poles], [p.lam for p in b_poles], rtol=1e-7,
+                           atol=1e-9)
+        assert [p.cls for p in a_poles] == [p.cls for p in b_poles]
+        assert [p.cluster for p in a_poles] == [p.cluster for p in b_poles]
+    assert len(streamed.clusters) == len(whole.clusters) > 0
+    for a, b in zip(streamed.clusters, whole.clusters, strict=True):
+        assert a.count == b.count and a.orders == b.orders
+        assert np.isclose(a.freq_hz, b.freq_hz, rtol=1e-7)
+        assert np.isclose(a.zeta, b.zeta, rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize("significance", [True, False])
+def test_streamed_stabilization_equals_the_in_memory_diagram(record, significance):
+    from ident.stream import stabilization_stream
+
+    path, u, y, plant = record
+    chunks, stream = recording_chunks(path, chunk_samples=640)
+    streamed = stabilization_stream(chunks, lambda: 1.0 / stream.sample_rate_hz, range(2, 13),
+                                    40, significance=significance)
+    whole = ident.stabilization(u, y, 1 / RATE, range(2, 13), 40, significance=significance)
+    _same_diagram(streamed, whole)
+    # the plant's three modes are found, as in memory
+    freqs = sorted(c.freq_hz for c in streamed.clusters if not c.is_real)
+    assert np.allclose(freqs, [4.0, 17.0], rtol=0.02)
+
+
+def test_streamed_mrm_equals_mrm(record):
+    from ident.ranking import mrm
+    from ident.stream import _mrm_stream
+
+    _, u, y, _ = record
+    modal = ident.fit(u, y, 1 / RATE, 7, 40, preprocess_options=None).modal
+    assert np.allclose(_mrm_stream(modal, reblock(mom.in_memory(u, y, 640), 192)),
+                       mrm(modal, u), rtol=1e-9)
+
+
+def test_cli_stabilization_stream_equals_the_in_memory_cli(record, capsys):
+    import json
+
+    from ident.cli import main
+
+    path, *_ = record
+    args = ["stabilization", str(path), "--orders", "2-12", "--block-rows", "40", "--json"]
+    assert main([*args, "--stream", "--preprocess", "none"]) == 0
+    streamed = json.loads(capsys.readouterr().out)
+    assert main([*args, "--preprocess", "none"]) == 0
+    whole = json.loads(capsys.readouterr().out)
+    assert len(streamed["clusters"]) == len(whole["clusters"]) > 0
+    for a, b in zip(streamed["clusters"], whole["clusters"], strict=True):
+        assert a["count"] == b["count"]
+        assert np.isclose(a["freq_hz"], b["freq_hz"], rtol=1e-7)
+    # the paper's steps, causally filtered: still the in-memory diagram of the same steps
+    causal = [*args, "--filter-mode", "causal"]
+    assert main([*causal, "--stream"]) == 0
+    streamed = json.loads(capsys.readouterr().out)
+    assert main(causal) == 0
+    whole = json.loads(capsys.readouterr().out)
+    assert [c["count"] for c in streamed["clusters"]] == [c["count"] for c in whole["clusters"]]
+    assert np.allclose([c["freq_hz"] for c in streamed["clusters"]],
+                       [c["freq_hz"] for c in whole["clusters"]], rtol=1e-6)
+    # and the zero-phase filter is refused with one sentence
+    assert main(["stabilization", str(path), "--orders", "2-12", "--stream"]) == 2
+    assert "--filter-mode causal" in capsys.readouterr().err
