@@ -57,6 +57,7 @@ from .schemas import (
 
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
+_CHUNK_AT = struct.Struct("<QQ")
 _IO_LE = struct.Struct("<Q7d")
 _IO_BE = struct.Struct(">Q7d")
 _REC = IO_RECORD_DTYPE.itemsize
@@ -479,16 +480,17 @@ class Scan:
             end = pos + 9 + _U64.unpack_from(data, pos + 1)[0]
             if end > fpos:
                 return
-            f = Fields(data, pos + 9, end)
-            try:
-                if op in (Op.SCHEMA, Op.CHANNEL, Op.STATISTICS):
+            if op == Op.CHUNK_INDEX:
+                # message start and end time, then the chunk's offset and record length
+                if end - pos < 41:
+                    return  # a field would run past the record (as Fields would say)
+                offset, chunk_length = _CHUNK_AT.unpack_from(data, pos + 25)
+                self.index_chunks[offset] = chunk_length
+            elif op in (Op.SCHEMA, Op.CHANNEL, Op.STATISTICS):
+                try:
                     self._record(op, data, pos, end, in_chunk=False)
-                elif op == Op.CHUNK_INDEX:
-                    f.raw(16)
-                    offset = f.u64()
-                    self.index_chunks[offset] = f.u64()
-            except CorruptRecord:
-                return
+                except CorruptRecord:
+                    return
             pos = end
         # the summary holds together: the linear scan can stop where it begins
         self.summary_start = start
