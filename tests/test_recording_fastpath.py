@@ -183,3 +183,16 @@ def test_stream_pieces_equal_the_official_reader(tmp_path, count_paths):
     whole = np.vstack(pieces)
     expected = np.column_stack([ref["command_v"]] + [ref[n] for n in FIELDS[4:]])
     assert np.array_equal(whole, expected)
+
+
+def test_a_stream_left_early_stops_its_worker(tmp_path):
+    import threading
+
+    path = _rig_recording(tmp_path / "rig.mcap")
+    pieces = iter(SampleStream(path, chunk_samples=300))
+    first = [next(pieces) for _ in range(3)]
+    assert all(len(p) for p in first)
+    assert any(t.name.startswith("flexrig-chunks") for t in threading.enumerate())
+    pieces.close()  # the map closes; the worker must have let go of it
+    assert not any(t.name.startswith("flexrig-chunks") and t.is_alive()
+                   for t in threading.enumerate())

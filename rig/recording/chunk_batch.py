@@ -176,6 +176,20 @@ class Batches:
                 previous, self.inflight = self.inflight, None
                 self._decode(*previous)
 
+    def abandon(self) -> None:
+        """Drop what is deferred without decoding it (the read stopped early or failed);
+        waits for the worker so that nothing uses the file's buffer any more."""
+        if self.inflight is not None and isinstance(self.inflight[1], Future):
+            try:
+                self.inflight[1].result()
+            except Exception:  # noqa: BLE001 - nothing of it is used
+                pass
+        self.inflight, self.pending, self.pending_bytes = None, [], 0
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+        self.data = None
+
     def close(self) -> None:
         self.drain()
         if self._pool is not None:

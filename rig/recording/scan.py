@@ -173,8 +173,9 @@ class Scan:
         """Read every record of ``data``, resynchronising past damage."""
         try:
             self._run(data)
-        finally:
             self.close_batches()
+        finally:
+            self.abandon_batches()  # after an error: stop the worker, decode nothing more
 
     def _run(self, data: bytes) -> None:
         n = len(data)
@@ -267,6 +268,13 @@ class Scan:
         if self._batches is not None:
             batches, self._batches = self._batches, None
             batches.close()
+
+    def abandon_batches(self) -> None:
+        """Stop the batches' worker thread and drop what is not decoded yet."""
+        self._hint = None
+        if self._batches is not None:
+            batches, self._batches = self._batches, None
+            batches.abandon()
 
     @property
     def undecoded_from(self) -> int | None:

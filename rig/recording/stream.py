@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import mmap
 import os
+from contextlib import closing
 from collections.abc import Iterator
 
 import numpy as np
@@ -85,7 +86,7 @@ def _records(scan: Scan, data, chunk_samples: int, fields: tuple[str, ...]
         scan.trailing = n - pos
         yield _take(scan, fields)
     finally:
-        scan.close_batches()
+        scan.abandon_batches()  # stopped early or failed: the map must be free to close
 
 
 #: bytes of the map read and handed over before they are released from memory
@@ -186,34 +187,37 @@ class SampleStream:
                 last_tick = None
                 first_tick = None
                 total = 0
-                for tick, piece in _records(scan, data, self.chunk_samples, self.fields):
-                    if not len(tick):
-                        continue
-                    if ((last_tick is not None and tick[0] <= last_tick)
-                            or np.any(tick[1:] <= tick[:-1])):
-                        raise RecordingError(f"{path}: its samples are not in tick order; read "
-                                             "it whole (it is sorted then).")
-                    # a stream is one contiguous segment: identification never splices
-                    # across a gap (docs/recording-format.md)
-                    jump = np.flatnonzero(np.diff(tick) != 1)
-                    if last_tick is not None and tick[0] != last_tick + 1:
-                        before, after = int(last_tick), int(tick[0])
-                    elif len(jump):
-                        before, after = int(tick[jump[0]]), int(tick[jump[0] + 1])
-                    else:
-                        before = None
-                    if before is not None:
-                        rate = _rate(scan.metadata)
-                        raise RecordingError(
-                            f"{path}: ticks {before + 1}..{after - 1} ({(before + 1) / rate:.3f}"
-                            f"..{(after - 1) / rate:.3f} s) are missing; a streamed pass "
-                            "takes one contiguous record, so read it whole and choose a window "
-                            "without the gap")
-                    if first_tick is None:
-                        first_tick = int(tick[0])
-                    last_tick = tick[-1]
-                    total += len(tick)
-                    yield piece
+                # closed before the map is: the worker thread lets go of it first
+                with closing(_records(scan, data, self.chunk_samples, self.fields)) as pieces:
+                    for tick, piece in pieces:
+                        if not len(tick):
+                            continue
+                        if ((last_tick is not None and tick[0] <= last_tick)
+                                or np.any(tick[1:] <= tick[:-1])):
+                            raise RecordingError(f"{path}: its samples are not in tick order; read "
+                                                 "it whole (it is sorted then).")
+                        # a stream is one contiguous segment: identification never splices
+                        # across a gap (docs/recording-format.md)
+                        jump = np.flatnonzero(np.diff(tick) != 1)
+                        if last_tick is not None and tick[0] != last_tick + 1:
+                            before, after = int(last_tick), int(tick[0])
+                        elif len(jump):
+                            before, after = int(tick[jump[0]]), int(tick[jump[0] + 1])
+                        else:
+                            before = None
+                        if before is not None:
+                            rate = _rate(scan.metadata)
+                            first_s, last_s = (before + 1) / rate, (after - 1) / rate
+                            raise RecordingError(
+                                f"{path}: ticks {before + 1}..{after - 1} ({first_s:.3f}"
+                                f"..{last_s:.3f} s) are missing; a streamed pass "
+                                "takes one contiguous record, so read it whole and choose a window "
+                                "without the gap")
+                        if first_tick is None:
+                            first_tick = int(tick[0])
+                        last_tick = tick[-1]
+                        total += len(tick)
+                        yield piece
         if total == 0:
             raise RecordingError(f"{path} has no samples on /rig/io.")
         self.metadata = dict(scan.metadata)
