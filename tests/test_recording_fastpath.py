@@ -16,7 +16,7 @@ import struct
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from mcap.writer import CompressionType
+from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
 from mcap_ros2.decoder import DecoderFactory
 
@@ -91,12 +91,14 @@ def _rig_recording(path, n=6000, seed=0):
     return path
 
 
-def _official_writer_recording(path, n=3000):
-    """The official mcap writer: small zstd chunks, another topic between every few samples."""
+def _official_writer_recording(path, n=3000, every=7, index=True):
+    """The official mcap writer: small zstd chunks, another topic between every few samples
+    (with ``index=False`` no MessageIndex records: the layout is guessed from the size)."""
     rng = np.random.default_rng(1)
     values = rng.standard_normal((n, 5))
     with open(path, "wb") as fh:
-        w = McapWriter(fh, chunk_size=6000, compression=CompressionType.ZSTD)
+        kwargs = {} if index else {"index_types": IndexType.NONE}
+        w = McapWriter(fh, chunk_size=6000, compression=CompressionType.ZSTD, **kwargs)
         w.start()
         sid = w.register_schema("rig_msgs/msg/IoSample", "ros2msg", IO_SCHEMA_TEXT.encode())
         jid = w.register_schema("other", "jsonschema", b'{"type": "object"}')
@@ -106,7 +108,7 @@ def _official_writer_recording(path, n=3000):
             data = b"\x00\x01\x00\x00" + struct.pack("<Q7d", i, i / 300, values[i, 0],
                                                      float("nan"), *values[i, 1:])
             w.add_message(io, T0 + i * PERIOD, data, T0 + i * PERIOD, sequence=i)
-            if i % 7 == 3:
+            if i % every == 3:
                 w.add_message(other, T0 + i * PERIOD, json.dumps({"i": i, "pad": "x" * (i % 50)})
                               .encode(), T0 + i * PERIOD)
         w.finish()
@@ -136,6 +138,17 @@ def test_fast_path_with_other_topics_inside_the_chunks(tmp_path, count_paths):
     # chunks holding the schema and channel records go the reference way; the rest, with
     # their interleaved messages, are batched
     assert count_paths["batched"] > 10 and rec.chunks == sum(count_paths.values())
+
+
+@pytest.mark.parametrize("every", [7, 61, 10_000])
+def test_fast_path_without_message_indexes(tmp_path, count_paths, every):
+    path = _official_writer_recording(tmp_path / "noindex.mcap", every=every, index=False)
+    rec = read_recording(path)
+    _same(rec, _official(path))
+    assert rec.topic_counts[IO_TOPIC] == 3000
+    assert rec.chunks == sum(count_paths.values())
+    if every == 10_000:  # one other message in all: chunks of /rig/io records alone
+        assert count_paths["batched"] > 10
 
 
 def _chunk_spans(path):

@@ -151,10 +151,6 @@ class Batches:
         if len(self.pending) >= BATCH_CHUNKS or self.pending_bytes >= self.limit_bytes:
             self._submit()
 
-    @property
-    def last(self) -> Job | None:
-        return self.pending[-1] if self.pending else None
-
     def _submit(self) -> None:
         jobs, self.pending, self.pending_bytes = self.pending, [], 0
         if jobs:
@@ -265,8 +261,8 @@ class Batches:
         """The predicted records of the chunk at ``buf[offset:offset + size]``.
 
         ``(1, a, b)`` is a run of /rig/io records at ``buf[a:b]``, ``(0, a, b)`` another
-        message there. None when the prediction does not
-        tile the chunk (the per-chunk path reads it).
+        message there. None when the prediction does not tile the chunk (the per-chunk
+        path reads it). The /rig/io rows are verified afterwards, for the whole batch.
         """
         n = job.size
         others = sorted(set(job.others)) if job.others else []
