@@ -95,28 +95,24 @@ def add_index_hint(job: Job, data, pos: int, end: int, io_ids: list[int]) -> Non
     job.others.extend(entries[1::2].tolist())
 
 
-def _decompress(data, jobs: list[Job]) -> tuple[bytes, list[int | None]]:
-    """Every job's records (joined in one buffer) and each one's offset in it (None for a
-    chunk that does not decompress to its declared size and CRC)."""
+def _decompress(data, jobs: list[Job]) -> list[bytes | None]:
+    """Every job's records (None for a chunk that does not decompress to its declared size
+    and CRC)."""
     dctx = zstandard.ZstdDecompressor()
-    raws: list[bytes] = []
-    where: list[int | None] = []
-    offset = 0
+    raws: list[bytes | None] = []
     with memoryview(data) as view:
         for job in jobs:
             try:
                 # the same call as the per-chunk path (the frame's own size decides)
                 raw = dctx.decompress(view[job.at:job.end], max_output_size=job.size)
             except _ZSTD_ERRORS:
-                where.append(None)
+                raws.append(None)
                 continue
             if len(raw) != job.size or (job.crc and zlib.crc32(raw) != job.crc):
-                where.append(None)
+                raws.append(None)
                 continue
             raws.append(raw)
-            where.append(offset)
-            offset += len(raw)
-    return b"".join(raws), where
+    return raws
 
 
 class Batches:
@@ -197,18 +193,18 @@ class Batches:
 
     def _decode(self, jobs: list[Job], work) -> None:
         scan = self.scan
-        buf, where = work.result() if isinstance(work, Future) else work
-        arr = np.frombuffer(buf, np.uint8)
+        raws = work.result() if isinstance(work, Future) else work
         plans: list[list[tuple[int, int, int]] | None] = []
         runs: list[np.ndarray] = []
         rows = 0
         row_of: list[int] = []  # first row of each chunk's /rig/io records in ``io``
-        for job, offset in zip(jobs, where, strict=True):
-            plan = None if offset is None else self._plan(buf, offset, job)
+        for job, raw in zip(jobs, raws, strict=True):
+            plan = None if raw is None else self._plan(raw, job)
             plans.append(plan)
             row_of.append(rows)
             if plan is None:
                 continue
+            arr = np.frombuffer(raw, np.uint8)
             for kind, a, b in plan:
                 if kind:
                     runs.append(arr[a:b])
@@ -216,7 +212,7 @@ class Batches:
         # one copy of the batch's /rig/io records (the decompressed buffer can then go)
         io = (np.concatenate(runs) if len(runs) > 1 else runs[0].copy()) if runs else \
             np.zeros(0, np.uint8)
-        del arr, runs
+        del runs
         records = io.view(IO_RECORD_DTYPE)
         failed: set[int] = set()
         cid = scan.io_ids[0]
@@ -241,7 +237,7 @@ class Batches:
                 scan._flush_slow()
                 scan.parts.append(io[first * _REC:upto * _REC])
 
-        for i, (job, plan) in enumerate(zip(jobs, plans, strict=True)):
+        for i, (job, raw, plan) in enumerate(zip(jobs, raws, plans, strict=True)):
             if plan is None or i in failed:
                 close_stretch(row_of[i])
                 first = row_of[i + 1] if i + 1 < len(row_of) else rows
@@ -253,12 +249,12 @@ class Batches:
                     scan.n_read += k
                     scan.counts[cid] += k
                 else:
-                    scan._record(MESSAGE_OPCODE, buf, a, b, in_chunk=True)
+                    scan._record(MESSAGE_OPCODE, raw, a, b, in_chunk=True)
             scan.chunks += 1
         close_stretch(rows)
 
-    def _plan(self, buf: bytes, offset: int, job: Job) -> list[tuple[int, int, int]] | None:
-        """The predicted records of the chunk at ``buf[offset:offset + size]``.
+    def _plan(self, buf: bytes, job: Job) -> list[tuple[int, int, int]] | None:
+        """The predicted records of the chunk whose records are ``buf``.
 
         ``(1, a, b)`` is a run of /rig/io records at ``buf[a:b]``, ``(0, a, b)`` another
         message there. None when the prediction does not tile the chunk (the per-chunk
@@ -276,17 +272,17 @@ class Batches:
             if o < p or (o - p) % _REC or o + 31 > n:
                 return None
             if o > p:
-                plan.append((1, offset + p, offset + o))
-            op, length = _OPLEN.unpack_from(buf, offset + o)
+                plan.append((1, p, o))
+            op, length = _OPLEN.unpack_from(buf, o)
             end = o + 9 + length
             if op != MESSAGE_OPCODE or length < 22 or end > n:
                 return None
-            if (buf[offset + o + 9] | (buf[offset + o + 10] << 8)) in io_ids:
+            if (buf[o + 9] | (buf[o + 10] << 8)) in io_ids:
                 return None
-            plan.append((0, offset + o, offset + end))
+            plan.append((0, o, end))
             p = end
         if (n - p) % _REC:
             return None
         if n > p:
-            plan.append((1, offset + p, offset + n))
+            plan.append((1, p, n))
         return plan

@@ -73,6 +73,8 @@ _CANDIDATE = re.compile(rb"(?=[\x01-\x0f][\x00-\xff]{4}\x00\x00\x00\x00)", re.DO
 #: also be followed by a record that decodes
 _STRONG = frozenset({Op.CHUNK, Op.SCHEMA, Op.CHANNEL, Op.MESSAGE_INDEX, Op.FOOTER,
                      Op.ATTACHMENT, Op.STATISTICS, Op.CHUNK_INDEX})
+#: records ``_record`` reads nothing from and never fails on
+_NO_OP = frozenset({Op.CHUNK_INDEX, Op.ATTACHMENT_INDEX, Op.METADATA_INDEX, Op.SUMMARY_OFFSET})
 #: the records a chunk may hold
 _IN_CHUNK = frozenset({Op.SCHEMA, Op.CHANNEL, Op.MESSAGE})
 #: walk the fields of a record (strict framing: they must fill it exactly)
@@ -244,6 +246,8 @@ class Scan:
                 chunk_batch.add_index_hint(self._hint, data, pos, end, self.io_ids)
             return True
         self._hint = None
+        if op in _NO_OP:
+            return True  # nothing to read, nothing that could fail (a stream walks the summary)
         if op != Op.CHUNK or not self.fast or len(self.io_ids) != 1:
             return False
         job = chunk_batch.chunk_job(data, pos, end)
