@@ -43,8 +43,10 @@ def _records(scan: Scan, data, chunk_samples: int, fields: tuple[str, ...]
     released = 0
     try:
         while pos < n:
-            undecoded = scan.undecoded_from
-            released = _release(data, released, pos if undecoded is None else min(pos, undecoded))
+            if pos - released >= RELEASE_BYTES:
+                undecoded = scan.undecoded_from  # deferred chunks still read their pages
+                released = _release(data, released,
+                                    pos if undecoded is None else min(pos, undecoded))
             if pos + 9 > n:
                 break
             op = data[pos]
