@@ -140,7 +140,8 @@ def _check_against_official(rec, data: bytes, which: str) -> None:
     theirs = official_ticks(data) - set(rec.damaged_ticks)
     ours = set(rec.tick.tolist())
     if rec.damaged_ticks:
-        assert "with a damaged tick dropped" in rec.lost_note
+        assert ("with a damaged tick dropped" in rec.lost_note
+                or "with a damaged time dropped" in rec.lost_note)
     assert len(ours) == rec.n_samples  # one sample per tick
     assert len(ours) >= len(theirs), (rec.lost_note, len(ours), len(theirs))
     assert theirs <= ours, sorted(theirs - ours)[:5]
@@ -176,6 +177,45 @@ def test_random_damage_never_reads_fewer_samples_than_the_official_reader(tmp_pa
     fixed = read_recording(out)
     assert fixed.complete and result["samples"] == fixed.n_samples == rec.n_samples
     np.testing.assert_array_equal(fixed.tick, rec.tick)
+
+
+def test_a_crc_failing_chunk_that_decodes_to_nonsense_times_is_damage(tmp_path):
+    """One flipped byte in a compressed chunk that still decompresses: the CRC fails, the
+    records decode, and some samples carry times like 3e255 s. Those are dropped as damage
+    (their t is out of line with their tick), so gaps are stated in real seconds, and the
+    recovered file reads complete with the same samples (found by the random test)."""
+    data = damaged(("ours", [("flip", 0.8602563480729402, 1)], 0))
+    path = tmp_path / "damaged.mcap"
+    path.write_bytes(data)
+    rec = read_recording(path)
+    assert "fails its CRC" in rec.lost_note and "with a damaged time dropped" in rec.lost_note
+    assert rec.damaged_ticks
+    _check_against_official(rec, data, "ours")
+    ticks = rec.tick.astype(np.float64)
+    np.testing.assert_allclose(rec.t * 300.0 - ticks, 0.0, atol=0.5)
+    assert all(0 <= g.from_s <= g.to_s <= 10 for g in rec.gaps)
+    out = tmp_path / "fixed.mcap"
+    result = recover(path, out)
+    fixed = read_recording(out)
+    assert fixed.complete and result["samples"] == fixed.n_samples == rec.n_samples
+    np.testing.assert_array_equal(fixed.tick, rec.tick)
+
+
+def test_times_out_of_line_with_their_ticks():
+    from rig.recording.reader import implausible_times
+    tick = np.arange(20)
+    t = tick / 300.0
+    none = np.zeros(20, dtype=bool)
+    assert not implausible_times(tick, t, none).any()
+    t2 = t.copy()
+    t2[[4, 11]] = [3e255, -1.0]
+    assert np.flatnonzero(implausible_times(tick, t2, none)).tolist() == [4, 11]
+    # a sample already dropped for its tick is not counted again
+    bad = none.copy()
+    bad[4] = True
+    assert np.flatnonzero(implausible_times(tick, t2, bad)).tolist() == [11]
+    # a file whose times follow another clock than its ticks is left alone
+    assert not implausible_times(tick, np.sqrt(tick) / 300.0, none).any()
 
 
 # --- the cases of the issue, one by one ---------------------------------------------------

@@ -225,6 +225,37 @@ def implausible_ticks(tick: np.ndarray, t: np.ndarray) -> np.ndarray:
     return bad
 
 
+def implausible_times(tick: np.ndarray, t: np.ndarray, bad: np.ndarray) -> np.ndarray:
+    """Mask of the samples (file order), besides ``bad``, whose ``t`` its tick does not bear out.
+
+    ``t`` is the tick over the rate (docs/recording-format.md), so ``tick - t x
+    ticks-per-second`` is the same for every sample to rounding. A sample more than half
+    a tick away from the others' median is damage in its tick or its time - typically a
+    chunk that fails its CRC but still decompresses, whose records decode to nonsense
+    (t = 3e255 s) - not a sample: kept, it would make every time-based result (gaps,
+    windows, replay) wrong. Only a minority of the samples can be flagged this way.
+    """
+    far = np.zeros(len(tick), dtype=bool)
+    good = ~bad
+    if int(good.sum()) < 3:
+        return far
+    k = tick.astype(np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    kg, tg = k[good], t[good]
+    dk, dt = np.diff(kg), np.diff(tg)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        usable = (dk > 0) & (dt > 0) & np.isfinite(dt)
+        if not usable.any():
+            return far
+        per_s = float(np.median(dk[usable] / dt[usable]))
+        residual = k - per_s * t
+        usual = float(np.nanmedian(residual[good]))
+        far = good & ~(np.abs(residual - usual) <= 0.5)
+    if 2 * int(far.sum()) >= int(good.sum()):
+        return np.zeros(len(tick), dtype=bool)
+    return far
+
+
 def _rate(metadata: dict[str, str]) -> float:
     try:
         rate = float(metadata.get("sample_rate_hz", DEFAULT_SAMPLE_RATE_HZ))
@@ -372,24 +403,35 @@ def read_recording(path: str | os.PathLike, *, fast: bool = True) -> Recording:
     rate = _rate(scan.metadata)
     damaged_ticks, bad_values = "", []
     bad = implausible_ticks(raw["tick"], raw["t"])
+    bad_time = implausible_times(raw["tick"], raw["t"], bad)
     # the damage notes count samples in file order: they keep a slot for a dropped one
     # (holding the tick before it), so their positions stay right
     note_ticks = raw["tick"].astype(np.uint64)
-    if bad.any():
-        # a damaged tick field (no CRC caught it): damage, not a sample at that tick
-        where = np.flatnonzero(bad)
-        shown = ", ".join(f"{int(raw['tick'][i])} at t = {float(raw['t'][i]):.3f} s"
-                          for i in where[:3].tolist())
-        more = f", and {len(where) - 3} more" if len(where) > 3 else ""
-        damaged_ticks = (f"{len(where)} sample{'s' if len(where) > 1 else ''} with a damaged "
-                         f"tick dropped (tick {shown}{more}: out of line with the ticks and "
-                         f"times either side)")
-        bad_values = [int(v) for v in raw["tick"][bad].tolist()]
-        keep_at = np.maximum.accumulate(np.where(bad, 0, np.arange(len(bad))))
+    drop = bad | bad_time
+    if drop.any():
+        # a damaged tick field (no CRC caught it), or a time its tick does not bear out:
+        # damage, not a sample at that tick
+        parts = []
+        for mask, what, why in (
+                (bad, "tick", "out of line with the ticks and times either side"),
+                (bad_time, "time", "t out of line with its tick")):
+            where = np.flatnonzero(mask)
+            if not len(where):
+                continue
+            shown = ", ".join(f"{int(raw['tick'][i])} at t = {float(raw['t'][i]):.3f} s"
+                              if abs(float(raw['t'][i])) < 1e9 else
+                              f"{int(raw['tick'][i])} at t = {float(raw['t'][i]):.3g} s"
+                              for i in where[:3].tolist())
+            more = f", and {len(where) - 3} more" if len(where) > 3 else ""
+            parts.append(f"{len(where)} sample{'s' if len(where) > 1 else ''} with a damaged "
+                         f"{what} dropped (tick {shown}{more}: {why})")
+        damaged_ticks = "; ".join(parts)
+        bad_values = [int(v) for v in raw["tick"][drop].tolist()]
+        keep_at = np.maximum.accumulate(np.where(drop, 0, np.arange(len(drop))))
         note_ticks = note_ticks[keep_at]
-        if bad[0]:
-            note_ticks[: int(np.argmin(bad))] = note_ticks[int(np.argmin(bad))]
-        raw = {name: values[~bad] for name, values in raw.items()}
+        if drop[0]:
+            note_ticks[: int(np.argmin(drop))] = note_ticks[int(np.argmin(drop))]
+        raw = {name: values[~drop] for name, values in raw.items()}
         n = len(raw["tick"])
     tick = raw["tick"]
     order = None
