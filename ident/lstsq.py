@@ -201,19 +201,22 @@ class _Design:
         y_hat = basis.T @ np.einsum("cjt,j->tc", w, theta)
         return theta, y_hat
 
-    def solve_moments(self, mo, d_fixed: np.ndarray | None = None
+    def solve_moments(self, mo, d_fixed: np.ndarray | None = None, sums=None
                       ) -> tuple[np.ndarray, np.ndarray] | None:
         """Parameters and per-output squared errors from statistics; ``None`` to use QR.
 
         ``mo`` is :func:`ident.moments.moments` of the record; the target is
         ``y - u d_fixed^T`` (``y`` without a fixed direct term). ``None`` when the
         Gram matrix is too ill-conditioned for the normal equations
-        (:data:`MAX_GRAM_COND`).
+        (:data:`MAX_GRAM_COND`). ``sums`` is this design's share of
+        :class:`_UnionSums` (several models evaluated together); computed when not given.
         """
         yy = mo.yy
         if self.n_params == 0:
             return np.zeros(0), yy.copy()
-        gram, cross, yy = _gram(self.rows, mo, d_fixed)
+        if sums is None:
+            sums = _UnionSums([self.rows], mo).view(0)
+        gram, cross, yy = _gram(self.rows, sums, mo, d_fixed)
         diag = np.diag(gram).copy()
         if not np.all(np.isfinite(gram)) or np.any(diag <= 0):
             return None
@@ -237,24 +240,50 @@ class _Design:
         return theta, np.maximum(sse, 0.0)
 
 
-def _gram(rows, mo, d_fixed):
+class _UnionSums:
+    """The bilinear sums of the atoms of several designs, from one pass over the record.
+
+    Every design's atoms (and the record's input atoms, for a fixed ``D``) are
+    evaluated together: one :meth:`ident.moments.Moments.evaluate` for all their poles,
+    one vectorised set of pairwise sums. Sums between atoms of different designs are
+    computed but never used, and never summed from the signals near the unit circle.
+    """
+
+    def __init__(self, designs_rows, mo) -> None:
+        atoms: list[Atom] = []
+        group: list[int] = []
+        self.local: list[dict[Atom, int]] = []
+        for g, rows in enumerate(designs_rows):
+            here: dict[Atom, int] = {}
+            for atom, _ in rows:
+                if atom not in here:
+                    here[atom] = len(atoms)
+                    atoms.append(atom)
+                    group.append(g)
+            self.local.append(here)
+        self.u_index = []
+        for t in range(mo.r):
+            self.u_index.append(len(atoms))
+            atoms.append(("u", None, t))
+            group.append(-1)
+        self.plain, self.conj, self.sy = _atom_sums(atoms, mo, np.array(group))
+
+    def view(self, g: int) -> tuple:
+        return self.local[g], self.u_index, self.plain, self.conj, self.sy
+
+
+def _gram(rows, sums, mo, d_fixed):
     """Real Gram matrix of the rows, their products with the target, the target's norms."""
-    atoms = list(dict.fromkeys(atom for atom, _ in rows))
-    where = {atom: i for i, atom in enumerate(atoms)}
-    s_plain, s_conj, s_y = _atom_sums(atoms, mo)
+    where, u_index, s_plain, s_conj, s_y = sums
+    a_idx = np.array([where[atom] for atom, _ in rows])
+    sy = s_y[a_idx]
     if d_fixed is not None and np.any(d_fixed):
         # target y - u D^T: products with the inputs enter through the u atoms
-        u_atoms = [("u", None, t) for t in range(mo.r)]
-        extra = [a for a in u_atoms if a not in where]
-        both = atoms + extra
-        p_plain, _, _ = _atom_sums(both, mo)
-        idx = [both.index(a) for a in u_atoms]
-        s_y = s_y - p_plain[: len(atoms)][:, idx] @ d_fixed.T
+        sy = sy - s_plain[np.ix_(a_idx, u_index)] @ d_fixed.T
         yy = (mo.yy - 2.0 * np.einsum("sc,cs->c", mo.uy, d_fixed)
               + np.einsum("cs,st,ct->c", d_fixed, mo.uu, d_fixed))
     else:
         yy = mo.yy
-    a_idx = np.array([where[atom] for atom, _ in rows])
     part = np.array([p for _, p in rows])
     sp = s_plain[np.ix_(a_idx, a_idx)]
     sc = s_conj[np.ix_(a_idx, a_idx)]
@@ -264,13 +293,17 @@ def _gram(rows, mo, d_fixed):
            np.where((pa == 1) & (pb == 0), 0.5 * (sp.imag + sc.imag),
                     0.5 * (sc.real - sp.real))))
     gram = 0.5 * (gram + gram.T)
-    sy = s_y[a_idx]
     cross = np.where(part[:, None] == 0, sy.real, sy.imag)
     return gram, cross, yy
 
 
-def _atom_sums(atoms, mo):
-    """Bilinear sums ``S(a, b)``, ``S(a, conj b)`` and ``S(a, y)`` of every pair of atoms."""
+def _atom_sums(atoms, mo, group=None):
+    """Bilinear sums ``S(a, b)``, ``S(a, conj b)`` and ``S(a, y)`` of every pair of atoms.
+
+    ``group`` (one integer per atom): pairs from different groups are not needed, so
+    they are never summed from the signals (near the unit circle their value is left
+    as the relation gives it).
+    """
     k = mo.n_samples
     r, m_out = mo.r, mo.m
     n = len(atoms)
@@ -331,35 +364,55 @@ def _atom_sums(atoms, mo):
                    + lb2 * (p_ba - fb[None, :] * ul_a)
                    + (mo.uu[src[:, None], src[None, :]] - ul_a * ul_b))
             hh = num / one
-            # h (row) - g (column): sum_k mu^k h_lam(k)
-            hg = (-lbk[None, :] * la * f[:, None] + lb2 * pb[np.arange(n)[None, :], src[:, None]]
-                  - lbk[None, :] * ul_a) / one
-            # g - g: geometric sums
-            z = la * lb2
-            gg = np.where(np.abs(1.0 - z) < 1e-3,
-                          np.expm1(k * np.log(np.where(z == 0, 1.0, z))) / (z - 1.0),
-                          (1.0 - np.power(z, k)) / one)
-            gg = np.where(z == 1.0, float(k), gg)
+            if need_free:
+                # h (row) - g (column): sum_k mu^k h_lam(k)
+                hg = (-lbk[None, :] * la * f[:, None]
+                      + lb2 * pb[np.arange(n)[None, :], src[:, None]] - lbk[None, :] * ul_a) / one
+                # g - g: geometric sums (only between free responses: complex powers are dear)
+                gi = np.flatnonzero(is_g)
+                z = lams[gi][:, None] * lb[gi][None, :]
+                block = np.where(np.abs(1.0 - z) < 1e-3,
+                                 np.expm1(k * np.log(np.where(z == 0, 1.0, z))) / (z - 1.0),
+                                 (1.0 - np.power(z, k)) / (1.0 - z))
+                gg = np.zeros((n, n), complex)
+                gg[np.ix_(gi, gi)] = np.where(z == 1.0, float(k), block)
+                gh = _g_h(lams, lb, fb, p, lam_k, src, last_u)
+            else:  # no free responses: those sums are never selected
+                hg = gh = gg = 0.0
         hu = p[np.arange(n)[:, None], src[None, :]]  # row h or g, column u: sum row * u_t
         hu_t = pb[np.arange(n)[None, :], src[:, None]]  # row u, column h or g
-        gh = _g_h(lams, lb, fb, p, lam_k, src, last_u)
         ha, hb = is_h[:, None], is_h[None, :]
         ga, gb = is_g[:, None], is_g[None, :]
         ua, ub = is_u[:, None], is_u[None, :]
         out = np.select([ha & hb, ha & gb, ga & hb, ga & gb, ~ua & ub, ua & ~ub],
                         [hh, hg, gh, gg, hu, hu_t], mo.uu[src[:, None], src[None, :]])
-        # the relations cancel near the unit circle: sum those few from the signals
-        near = (np.abs(one) < NEAR_UNIT) & ~is_u[:, None] & ~is_u[None, :]
-        for i, j in zip(*np.nonzero(near), strict=True):
-            if conj and real_atom[i] and real_atom[j]:
-                out[i, j] = plain[i, j]  # conjugating a real signal changes nothing
-            else:
-                out[i, j] = mo.direct_sum(atoms[i], atoms[j], conj)
-        return out
+        # the relations cancel near the unit circle: those few are summed from the signals
+        near = (np.abs(one) < NEAR_UNIT) & ~is_u[:, None] & ~is_u[None, :] & same
+        return out, list(zip(*np.nonzero(near), strict=True))
 
     real_atom = np.array([a[1] is None or complex(a[1]).imag == 0 for a in atoms])
-    plain = sums(False)
-    return plain, sums(True), sy
+    same = (np.ones((n, n), bool) if group is None
+            else np.asarray(group)[:, None] == np.asarray(group)[None, :])
+    plain, near_plain = sums(False)
+    conj, near_conj = sums(True)
+    near_set = set(near_plain)
+    mirrored = [(i, j) for i, j in near_plain if i > j and (j, i) in near_set]
+    near_plain = [(i, j) for i, j in near_plain if not (i > j and (j, i) in near_set)]
+    requests = [(atoms[i], atoms[j], False) for i, j in near_plain]
+    # conjugating a real signal changes nothing: those come from the plain sums
+    from_plain = [(i, j) for i, j in near_conj if real_atom[i] and real_atom[j]]
+    rest = [(i, j) for i, j in near_conj if not (real_atom[i] and real_atom[j])]
+    requests += [(atoms[i], atoms[j], True) for i, j in rest]
+    values = mo.direct_sums(requests) if requests else []
+    for (i, j), v in zip(near_plain, values[: len(near_plain)], strict=True):
+        plain[i, j] = v
+    for (i, j), v in zip(rest, values[len(near_plain):], strict=True):
+        conj[i, j] = v
+    for i, j in mirrored:  # S(a, b) = S(b, a)
+        plain[i, j] = plain[j, i]
+    for i, j in from_plain:
+        conj[i, j] = plain[i, j]
+    return plain, conj, sy
 
 
 def _g_h(lams, lb, fb, p, lam_k, src, last_u):
@@ -473,15 +526,66 @@ def solve_input_matrix(
     -------
     InputFit
     """
+    return solve_input_matrices([modal], u, y, estimate_d=estimate_d, estimate_x0=estimate_x0,
+                                method=method, stats=stats)[0]
+
+
+def solve_input_matrices(
+    modals,
+    u: np.ndarray,
+    y: np.ndarray,
+    *,
+    estimate_d: bool = False,
+    estimate_x0: bool = False,
+    method: str = "auto",
+    stats=None,
+) -> list[InputFit]:
+    """:func:`solve_input_matrix` for several models on the same record, together.
+
+    With the statistics, every model's sums come from one evaluation over the record
+    (one pass for all their poles, :class:`_UnionSums`) instead of a pass per model:
+    an order sweep pays the record's length once. Each result equals
+    :func:`solve_input_matrix` of that model, to rounding.
+
+    Parameters
+    ----------
+    modals : sequence of ModalForm
+    u, y, estimate_d, estimate_x0, method, stats
+        As for :func:`solve_input_matrix`.
+
+    Returns
+    -------
+    list of InputFit
+        In the order of ``modals``.
+    """
     if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    modals = list(modals)
     if u is None or y is None:  # a record given by its statistics alone (streamed)
         if stats is None or method == "qr":
             raise ValueError("without u and y, solve_input_matrix needs stats (and no QR)")
         n_samples = stats.n_samples
     else:
-        u, y = _check(u, y, modal)
+        for modal in modals:
+            u, y = _check(u, y, modal)
         n_samples = u.shape[0]
+    plans = [_plan(modal, n_samples, estimate_d, estimate_x0) for modal in modals]
+    solved: list = [None] * len(modals)
+    if method != "qr" and modals:
+        if stats is None:
+            from .moments import moments
+
+            stats = moments(u, y)
+        union = _UnionSums([plan[0].rows for plan in plans], stats)
+        for g, (modal, plan) in enumerate(zip(modals, plans, strict=True)):
+            d_fixed = None if estimate_d else np.asarray(modal.D, dtype=float)
+            solved[g] = plan[0].solve_moments(stats, d_fixed, union.view(g))
+    return [_finish(modal, plan, solved[g], u, y, estimate_d, estimate_x0, stats)
+            for g, (modal, plan) in enumerate(zip(modals, plans, strict=True))]
+
+
+def _plan(modal: ModalForm, n_samples: int, estimate_d: bool, estimate_x0: bool):
+    """The design of one model's least-squares problem and where its parameters go."""
     design = _Design(modal.m)
     b_index, x_index, d_index = [], [], []
     for mode in modal.modes:
@@ -498,14 +602,13 @@ def solve_input_matrix(
     if estimate_d:
         by_input = [design.shared(("u", None, s), np.eye(modal.m)) for s in range(modal.r)]
         d_index = [[by_input[s][o] for s in range(modal.r)] for o in range(modal.m)]
-    d_fixed = None if estimate_d else np.asarray(modal.D, dtype=float)
-    solved = None
-    if method != "qr":
-        if stats is None:
-            from .moments import moments
+    return design, b_index, x_index, d_index
 
-            stats = moments(u, y)
-        solved = design.solve_moments(stats, d_fixed)
+
+def _finish(modal, plan, solved, u, y, estimate_d, estimate_x0, stats) -> InputFit:
+    """The input fit from the solved parameters (or by QR when the statistics could not)."""
+    design, b_index, x_index, d_index = plan
+    d_fixed = None if estimate_d else np.asarray(modal.D, dtype=float)
     y_hat = None
     if solved is not None:
         theta, sse = solved

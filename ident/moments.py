@@ -223,28 +223,40 @@ class Moments:
 
     def direct_sum(self, a: tuple, b: tuple, conj: bool) -> complex:
         """``sum_k A(k) B(k)`` (``conj B`` when asked) of two atoms from their samples."""
+        return self.direct_sums([(a, b, conj)])[0]
+
+    def direct_sums(self, requests: list[tuple[tuple, tuple, bool]]) -> list[complex]:
+        """:meth:`direct_sum` of several ``(a, b, conj)`` in one pass over the record
+        (each atom's signal formed once per piece, real for a real pole)."""
         from .simulate import first_order
 
-        total = 0.0 + 0.0j
+        totals = [0.0 + 0.0j] * len(requests)
+        if not requests:
+            return totals
+        atoms = list(dict.fromkeys(atom for a, b, _ in requests for atom in (a, b)))
         offset = 0
         states: dict[tuple, complex] = {}
         for uc, _ in self.chunks():
             k = uc.shape[0]
             signals = {}
-            for atom in dict.fromkeys((a, b)):
+            for atom in atoms:
                 kind, lam, s = atom
+                real = lam is not None and complex(lam).imag == 0
+                pole = float(np.real(lam)) if real else lam
                 if kind == "h":
-                    x = first_order(lam, uc[:, s], states.get(atom, 0.0))
-                    states[atom] = lam * x[-1] + uc[-1, s]  # h at the next piece's start
+                    x = first_order(pole, uc[:, s], states.get(atom, 0.0))
+                    nxt = pole * x[-1] + uc[-1, s]  # h at the next piece's start
+                    states[atom] = float(nxt) if real else complex(nxt)
                 elif kind == "g":
-                    x = np.power(complex(lam), offset + np.arange(k))
+                    x = np.power(pole, offset + np.arange(k))
                 else:
                     x = uc[:, s]
                 signals[atom] = x
-            other = np.conj(signals[b]) if conj else signals[b]
-            total += complex(np.sum(signals[a] * other))
+            for i, (a, b, conj) in enumerate(requests):
+                other = np.conj(signals[b]) if conj else signals[b]
+                totals[i] += complex(np.dot(signals[a], other))
             offset += k
-        return total
+        return totals
 
 
 def _gemm(xb: np.ndarray, mat: np.ndarray, p: int) -> np.ndarray:

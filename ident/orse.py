@@ -32,7 +32,7 @@ from .choices import PER_ORDER
 from .errors import DataError, ModelFileError, OrderError
 from .hankel import hankel_products, lag_sums
 from .modal import ModalForm, modal_decomposition
-from .lstsq import InputFit, solve_input_matrix
+from .lstsq import InputFit, solve_input_matrices
 from .moments import moments
 
 #: default number of leading singular values kept (the paper's Figure 4 shows 50)
@@ -234,23 +234,41 @@ def shift_invariance(obs: np.ndarray, m: int) -> np.ndarray:
     return np.linalg.lstsq(obs[:-m], obs[m:], rcond=None)[0]
 
 
-def _realise(u, y, vectors, order, q, sv, dt, estimate_d, estimate_x0, stats) -> OrseResult:
-    """A, C from the range space (16); B, D, x0 by least squares in modal co-ordinates."""
-    m = y.shape[1]
+def _range_space(vectors, order, m, r, dt):
+    """``A``, ``C`` from the range space (16) and their modal form (B still zero)."""
     obs = vectors[:, :order]
     c = obs[:m].copy()
     a = shift_invariance(obs, m)
     try:
-        modal, psi = modal_decomposition(a, np.zeros((order, u.shape[1])), c, None, dt)
+        modal, psi = modal_decomposition(a, np.zeros((order, r)), c, None, dt)
     except ModelFileError:
         raise DataError(f"the order-{order} ORSE model has a defective A (no modal form); "
                         "try another order") from None
-    fit = solve_input_matrix(modal, u, y, estimate_d=estimate_d, estimate_x0=estimate_x0,
-                             stats=stats)
+    return a, c, modal, psi
+
+
+def _result(a, c, modal, psi, fit, sv, order, q) -> OrseResult:
     modal = dataclasses.replace(modal, B=fit.B, D=fit.D)
     b = np.real(psi @ fit.B)
     x0 = np.real(psi @ fit.eta0)
     return OrseResult(a, b, c, fit.D, x0, sv, int(order), int(q), fit, modal, fit.eta0)
+
+
+def _realise(u, y, vectors, order, q, sv, dt, estimate_d, estimate_x0, stats) -> OrseResult:
+    """A, C from the range space (16); B, D, x0 by least squares in modal co-ordinates."""
+    return _realise_many(u, y, [(vectors, order, q, sv)], dt, estimate_d, estimate_x0,
+                         stats)[0]
+
+
+def _realise_many(u, y, jobs, dt, estimate_d, estimate_x0, stats) -> list[OrseResult]:
+    """:func:`_realise` of several ``(vectors, order, q, sv)``, their least squares solved
+    together (one evaluation of the statistics for every model's poles)."""
+    m, r = y.shape[1], u.shape[1]
+    parts = [_range_space(vectors, order, m, r, dt) for vectors, order, _, _ in jobs]
+    fits = solve_input_matrices([part[2] for part in parts], u, y, estimate_d=estimate_d,
+                                estimate_x0=estimate_x0, stats=stats)
+    return [_result(*part, fit, sv, order, q)
+            for part, fit, (_, order, q, sv) in zip(parts, fits, jobs, strict=True)]
 
 
 def orse(
@@ -369,7 +387,9 @@ def orse_sweep(
         the paper's ``q = 5 n`` (a decomposition per order; the lag sums, the pass
         over the data, are still shared).
     progress : callable, optional
-        Called with each order once it is fitted (long records).
+        Called with each order once it is fitted (long records); the orders' least
+        squares are solved together (one pass over the record for all of them), so the
+        calls come once that is done.
 
     Returns
     -------
@@ -389,12 +409,13 @@ def orse_sweep(
         want = max(max(n for n, qq in zip(orders, qs, strict=True) if qq == q), n_singular_values)
         decomposed[q] = leading_eig(reduced_r(hankel_products(u, y, q, lags=lags)), want)
     stats = moments(u, y)  # the least-squares statistics, shared by every order
-    results = []
+    jobs = []
     for n, q in zip(orders, qs, strict=True):
         sv, vectors = decomposed[q]
         keep = max(n, min(n_singular_values, len(sv)))
-        results.append(_realise(u, y, vectors, n, q, sv[:keep], dt, estimate_d, estimate_x0,
-                                stats))
-        if progress is not None:
+        jobs.append((vectors, n, q, sv[:keep]))
+    results = _realise_many(u, y, jobs, dt, estimate_d, estimate_x0, stats)
+    if progress is not None:
+        for n in orders:
             progress(n)
     return results
