@@ -335,7 +335,7 @@ def moments_from_chunks(chunks: Chunks,
         uy += uc.T @ yc
         yy += np.einsum("kc,kc->c", yc, yc)
         d = yc - shift
-        ysum += d.sum(axis=0)
+        ysum += np.ones(d.shape[0]) @ d  # (a sum along the first axis is slow in numpy)
         ysq += np.einsum("kc,kc->c", d, d)
         ub, yb = _blocks(uc), _blocks(yc)  # (c, nb, L)
         if kept is not None:

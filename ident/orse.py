@@ -34,6 +34,7 @@ from .hankel import hankel_products, lag_sums
 from .modal import ModalForm, modal_decomposition
 from .lstsq import InputFit, solve_input_matrices
 from .moments import moments
+from .reductions import column_range
 
 #: default number of leading singular values kept (the paper's Figure 4 shows 50)
 N_SINGULAR_VALUES = 50
@@ -151,28 +152,31 @@ def as_signals(u: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         raise DataError(f"the input has {u.shape[0]} samples but the output has {y.shape[0]}")
     if u.shape[0] == 0 or u.shape[1] == 0 or y.shape[1] == 0:
         raise DataError("the data are empty")
+    # one min and one max per channel answer every check below (NaN propagates through
+    # both); the slower searches run only to name a sample that failed
+    (u_low, u_high), (y_low, y_high) = column_range(u), column_range(y)
+    lows, highs = {"input": u_low, "output": y_low}, {"input": u_high, "output": y_high}
     for name, x in (("input", u), ("output", y)):
-        bad = ~np.isfinite(x)
-        if bad.any():
-            k, ch = np.argwhere(bad)[0]
+        if not (np.all(np.isfinite(lows[name])) and np.all(np.isfinite(highs[name]))):
+            k, ch = np.argwhere(~np.isfinite(x))[0]
             raise DataError(f"{name} {ch + 1} is not finite (NaN or infinite) at sample {k}")
-    for name, x in (("input", u), ("output", y)):
-        peak = np.max(np.abs(x), axis=0)
+    for name in ("input", "output"):
+        peak = np.maximum(np.abs(lows[name]), np.abs(highs[name]))
         if np.any(peak > MAX_MAGNITUDE):
             ch = int(np.argmax(peak))
             raise DataError(f"{name} {ch + 1} reaches {peak[ch]:.3g}; values beyond "
                             f"{MAX_MAGNITUDE:g} overflow the products ORSE forms, so rescale "
                             "the data")
-    flat = np.ptp(u, axis=0) == 0
+    flat = highs["input"] == lows["input"]
     if flat.any():
         ch = int(np.argmax(flat))
         raise DataError(
             f"input {ch + 1} is constant ({u[0, ch]:g}) over the data; ORSE needs a varying "
             "(persistently exciting) input"
         )
-    if not np.any(y):
+    if np.all((lows["output"] == 0) & (highs["output"] == 0)):
         raise DataError("every output is zero over the data")
-    flat = np.ptp(y, axis=0) == 0
+    flat = highs["output"] == lows["output"]
     if flat.any():
         ch = int(np.argmax(flat))
         raise DataError(

@@ -44,6 +44,7 @@ import numpy as np
 
 from .choices import PRESETS
 from .errors import DataError
+from .reductions import column_mean, column_peak
 
 #: detrending choices: nothing, the mean, or a straight line (inputs and outputs alike)
 DETREND = ("none", "constant", "linear")
@@ -356,12 +357,12 @@ def _preprocess(u: np.ndarray, y: np.ndarray, dt: float,
     if options.lowpass:
         y = lowpass(y, dt, options.cutoff_hz, options.filter_order, options.mode)
     if options.bias:
-        bias = y[: rest_length(u, options.bias_samples)].mean(axis=0)
+        bias = column_mean(y[: rest_length(u, options.bias_samples)])
         y -= bias
         offsets += bias
     if options.zero_mean:
         idx = list(options.zero_mean)
-        mean = y[:, idx].mean(axis=0)
+        mean = column_mean(y)[idx]
         y[:, idx] -= mean
         offsets[idx] += mean
     if options.zero_initial:
@@ -378,7 +379,7 @@ def _preprocess(u: np.ndarray, y: np.ndarray, dt: float,
         else:
             if not np.any(u):
                 raise DataError("the input is zero, so the outputs cannot be scaled to its peak")
-            peak = np.max(np.abs(y), axis=0)
+            peak = column_peak(y)
             dead = np.flatnonzero(peak == 0)
             if dead.size:
                 raise DataError(f"output {dead[0] + 1} is zero after preprocessing; it cannot "
