@@ -38,7 +38,7 @@ CHUNK_SAMPLES = 1 << 17
 #: but sums in another order; 1 keeps the rounding of the products as it was (the
 #: diagram's computational poles on exact data are rounding, see the docstring example
 #: of :func:`ident.stability_diagram.stabilization`)
-LAG_SPLIT = 1
+LAG_SPLIT = 2
 
 
 @dataclass(frozen=True)
