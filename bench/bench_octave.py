@@ -13,11 +13,20 @@ square wave, 1 % output noise; :mod:`workloads`) at K = 300,000 (3,000 with
   ``octave-control``).
 
 Figures: the time of the fit itself (``tic``/``toc`` around ``moen4``; the
-``ident.fit`` call), the whole process's peak resident memory (``ru_maxrss`` of each
-child, interpreter and packages included), both as ratios, and each model's mean
-eq (40) ratio (simulated from rest in Python). Targets: >= 50x faster, >= 10x less
-memory. Without Octave (or its control package) the figures say so and the rest
-goes on.
+``ident.fit`` call), the median of three fits on each side, each side in its own
+fresh process (first fits included in neither: Octave's three are timed in one
+process like flexrig's), the whole process's peak resident memory (``ru_maxrss``
+of each child, interpreter and packages included), both as ratios, and each
+model's mean eq (40) ratio (simulated from rest in Python). Targets: >= 50x faster,
+>= 10x less memory. Without Octave (or its control package) the figures say so and
+the rest goes on.
+
+Like with like: ``moen4`` (SLICOT IB01AD/IB01BD/IB01CD) returns A, B, C, D, the
+initial state, the Kalman gain and the noise covariances; flexrig's bare fit returns
+A, B, C (D = 0, starting at rest) and its eq-40 prediction errors. The headline
+ratio is the bare fit's (the identification both do); flexrig with ``estimate_d``,
+``estimate_x0`` and ``innovation`` (the Kalman gain, :mod:`ident.innovation`) is
+timed as well, for information.
 
     python bench/bench_octave.py [--quick] [--json PATH]
 """
@@ -42,11 +51,17 @@ from workloads import DT, plant_data
 
 ORDER, Q = 20, 100
 
+#: fits timed on each side (the median is reported; each side in one fresh process)
+REPEAT = 3
+
 OCTAVE_SCRIPT = """
 pkg load control
 d = load('{data}');
 dat = iddata(d.y, d.u, {dt});
-tic; [sys, x0] = moen4(dat, {order}{opts}); t = toc;
+t = zeros(1, {repeat});
+for i = 1:{repeat}
+  tic; [sys, x0, info] = moen4(dat, {order}{opts}); t(i) = toc;
+end
 [a, b, c, dd] = ssdata(sys);
 save('-v7', '{out}', 'a', 'b', 'c', 'dd', 't');
 """
@@ -64,12 +79,23 @@ def worker_flexrig(data: str) -> None:
 
     ident.fit(u[:3000], y[:3000], DT, ORDER, Q, preprocess_options=off)  # warm: lazy imports
     times = []
-    for _ in range(3 if u.shape[0] <= 100_000 else 1):
+    for _ in range(REPEAT):
         t0 = time.perf_counter()
         res = ident.fit(u, y, DT, ORDER, Q, preprocess_options=off)
         delta = res.delta_mean
         times.append(time.perf_counter() - t0)
-    emit({"fit_s": sorted(times)[len(times) // 2], "delta_mean": delta})
+    # what moen4 returns besides A, B, C: D, the initial state and the Kalman gain (with
+    # the noise covariances); for information
+    full = []
+    for _ in range(REPEAT):
+        t0 = time.perf_counter()
+        res_full = ident.fit(u, y, DT, ORDER, Q, preprocess_options=off, estimate_d=True,
+                             estimate_x0=True, innovation=True)
+        full_delta = res_full.delta_mean
+        full.append(time.perf_counter() - t0)
+    emit({"fit_s": sorted(times)[len(times) // 2], "delta_mean": delta,
+          "full_s": sorted(full)[len(full) // 2], "full_delta_mean": full_delta,
+          "full_kalman": res_full.innovation is not None})
 
 
 def _child_peak_mib() -> float:
@@ -130,9 +156,16 @@ def main(argv=None) -> None:
             raise SystemExit(f"flexrig worker failed: {proc.stderr[-500:]}")
         flex = rows[-1]
         rep.add(Figure(f"flexrig ident.fit K={k:,} n={ORDER} q={Q}", flex["fit_s"], "s",
-                       note=f"no preprocessing, after a warm-up fit of 3,000 samples "
-                            f"(imports); peak RSS {fmt(flex_peak)} MiB (whole process); "
-                            f"mean delta {fmt(flex['delta_mean'])}"))
+                       note=f"no preprocessing, median of {REPEAT} after a warm-up fit of "
+                            "3,000 samples (imports); A, B, C (D = 0, starting at rest) and "
+                            f"the eq-40 prediction errors; peak RSS {fmt(flex_peak)} MiB "
+                            f"(whole process); mean delta {fmt(flex['delta_mean'])}"))
+        rep.add(Figure(f"flexrig ident.fit K={k:,} n={ORDER} q={Q}, D + x0 + Kalman gain",
+                       flex["full_s"], "s",
+                       note="what moen4 also returns: estimate_d, estimate_x0 and innovation "
+                            f"(Kalman gain and innovation covariance; "
+                            f"{'estimated' if flex['full_kalman'] else 'not estimated'}); "
+                            f"median of {REPEAT}; mean delta {fmt(flex['full_delta_mean'])}"))
         exe = _octave_ok()
         if not exe:
             rep.add(Figure(f"Octave moen4 K={k:,} n={ORDER}", float("nan"), "s",
@@ -146,7 +179,8 @@ def main(argv=None) -> None:
                                              "pkg load control"], 600)
         for label, opts in ((f"s={Q} (flexrig's q)", f", 's', {Q}"), ("default s", "")):
             out = Path(tmp) / f"model-{len(opts)}.mat"
-            script = OCTAVE_SCRIPT.format(data=mat, dt=DT, order=ORDER, out=out, opts=opts)
+            script = OCTAVE_SCRIPT.format(data=mat, dt=DT, order=ORDER, out=out, opts=opts,
+                                          repeat=REPEAT)
             t0 = time.perf_counter()
             oproc, oct_peak = _run_measured([exe, "--no-gui", "--quiet", "--eval", script],
                                             3600)
@@ -157,12 +191,14 @@ def main(argv=None) -> None:
                                note=f"moen4 failed: {(oproc.stderr or oproc.stdout)[-300:]}"))
                 continue
             m = scipy.io.loadmat(out)
-            oct_s = float(np.ravel(m["t"])[0])
+            oct_s = float(np.median(np.ravel(m["t"])))
             y_hat = ident.simulate((m["a"], m["b"], m["c"], m["dd"]), u)
             oct_delta = ident.prediction_error(y, y_hat)[1]
             ratio = oct_s / flex["fit_s"]
             rep.add(Figure(name, oct_s, "s",
-                           note=f"moen4's own time (tic/toc); octave process {fmt(wall)} s wall; "
+                           note=f"moen4's own time (tic/toc), median of {REPEAT} in one octave "
+                                f"process ({fmt(wall)} s wall); moen4 also returns D, x0, the "
+                                "Kalman gain and the noise covariances; "
                                 f"peak RSS {fmt(oct_peak)} MiB ({fmt(oct_base)} MiB for octave "
                                 f"and the control package alone); mean delta {fmt(oct_delta)} "
                                 "(simulated from rest)"))
@@ -173,6 +209,13 @@ def main(argv=None) -> None:
                            ratio_text=f"flexrig {fmt(ratio)}x faster",
                            note=f"same data and order, K={k:,}; flexrig {fmt(flex['fit_s'])} s "
                                 f"(q={Q})"))
+            if headline:
+                full = oct_s / flex["full_s"]
+                rep.add(Figure(f"flexrig (D + x0 + Kalman gain) vs Octave moen4 ({label}), time",
+                               full, "x faster", baseline=f"Octave moen4 {fmt(oct_s)} s",
+                               ratio=full, ratio_text=f"flexrig {fmt(full)}x faster",
+                               note=f"flexrig returning what moen4 returns: "
+                                    f"{fmt(flex['full_s'])} s"))
             mem = oct_peak / flex_peak
             rep.add(Figure(f"flexrig vs Octave moen4 ({label}), peak memory", mem, "x less",
                            10.0 if headline else None, sense=">=",
