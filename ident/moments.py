@@ -176,7 +176,6 @@ class Moments:
             powers = np.power(lams[None, :], t[:, None])  # (L, p): lam^t
             reverse = powers[::-1]  # lam^(L-1-t)
             step = np.power(lams, span)  # lam^L
-        both = np.hstack([powers.real, powers.imag])
         both_rev = np.hstack([reverse.real, reverse.imag])
         state = np.zeros((p, r), complex)  # h(lam, s) at the start of the current block
         start_pow = np.ones(p, complex)  # lam^(first sample of the current block)
@@ -186,26 +185,39 @@ class Moments:
         free_y = np.zeros((p, m), complex)
         last_state = np.zeros((p, r), complex)
         last_block = np.zeros((r, span))
+        # sums over blocks first, as products with the record's long axis inside (BLAS at
+        # its best): M[c, t, s, p] = sum_b x_c(b, t) h_b(lam_p, s); then sum_t lam_p^t M
+        # (the same sums as sum_b h_b sum_t lam^t x_b(t), in another order)
+        m_h = np.zeros((r + m, span, 2 * r * p))
+        m_free = np.zeros((r + m, span, 2 * p)) if with_free else None
         for ub, yb in self._pieces():  # (r, nb, L), (m, nb, L)
             nb = ub.shape[1]
-
-            s_u, s_y = _gemm(ub, both, p), _gemm(yb, both, p)  # sum_t lam^t x_b(t)
             rev = _gemm(ub, both_rev, p)  # sum_j lam^(L-1-j) u_b(j)
             # h at every block start: H_{b+1} = lam^L H_b + rev_b (a recursion over blocks)
-            h = np.empty((r, nb, p), complex)
+            h = np.empty((nb, r, p), complex)
             for s in range(r):
-                h[s] = _block_recursion(step, rev[s], state[:, s])
-            ph_u += np.einsum("sbp,tbp->pst", h, s_u)
-            ph_y += np.einsum("sbp,cbp->psc", h, s_y)
+                h[:, s, :] = _block_recursion(step, rev[s], state[:, s])
+            h2 = np.concatenate([h.real.reshape(nb, r * p), h.imag.reshape(nb, r * p)], axis=1)
+            xb = np.concatenate([ub, yb])  # (r + m, nb, L)
+            m_h += np.matmul(xb.transpose(0, 2, 1), h2)
             if with_free:
                 with np.errstate(over="ignore", under="ignore", invalid="ignore"):
                     lead = start_pow[None, :] * np.power(step[None, :], np.arange(nb)[:, None])
-                free_u += np.einsum("sbp,bp->ps", s_u, lead)
-                free_y += np.einsum("cbp,bp->pc", s_y, lead)
-                start_pow = start_pow * np.power(step, nb)
-            last_state = h[:, -1, :].T
+                    start_pow = start_pow * np.power(step, nb)
+                m_free += np.matmul(xb.transpose(0, 2, 1),
+                                    np.concatenate([lead.real, lead.imag], axis=1))
+            last_state = h[-1].T  # (p, r)
             last_block = ub[:, -1, :]
             state = step[:, None] * last_state + rev[:, -1, :].T
+        mh = (m_h[:, :, : r * p] + 1j * m_h[:, :, r * p:]).reshape(r + m, span, r, p)
+        ph = np.einsum("tp,ctsp->psc", powers, mh)  # (p, r, r + m)
+        ph_u += ph[:, :, :r]
+        ph_y += ph[:, :, r:]
+        if with_free:
+            mf = m_free[:, :, :p] + 1j * m_free[:, :, p:]  # (r + m, L, p)
+            fr = np.einsum("tp,ctp->pc", powers, mf)
+            free_u += fr[:, :r]
+            free_y += fr[:, r:]
         # the sums inside the blocks: sum_l lam^(l-1) within(l)
         inside = np.zeros((p, span), complex)
         inside[:, 1:] = powers[:-1].T
