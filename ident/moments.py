@@ -27,13 +27,16 @@ any set of poles:
 
   (``sum'`` over ``k < K-1``), and the same for ``sum_k lam^k h_mu(k)``.
 
-The polynomials of degree ``K`` are evaluated at all poles of a model at once as
-one matrix product (Horner in blocks of :data:`BLOCK` samples), so a model's
-least-squares problem costs ``O(K n)`` multiply-adds in a dense product instead of
-``n`` recursive filters and a QR of a ``K x n`` matrix; the correlations are shared
-by every order of a sweep. Where ``1 - lam mu`` is tiny (poles on the unit circle)
-the relation cancels, and those few sums are computed from the signals instead
-(:data:`NEAR_UNIT`).
+The polynomials of degree ``K`` are evaluated at all poles at once in blocks of
+:data:`BLOCK` samples: each filter's value at every block start comes from one
+recursion over the blocks, and its sums against the record are one matrix product
+per piece, the record's long axis inside (``M[c, t] = sum_b x_c(b, t) h_b``), then
+``sum_t lam^t M[c, t]``. A model's least-squares problem thus costs ``O(K n)``
+multiply-adds in dense products instead of ``n`` recursive filters and a QR of a
+``K x n`` matrix, and a sweep evaluates every order's poles in one call (one pass,
+:func:`ident.lstsq.solve_input_matrices`). Where ``1 - lam mu`` is tiny (poles on the
+unit circle) the relation cancels, and those few sums are computed from the signals
+instead (:data:`NEAR_UNIT`), all in one more pass.
 """
 
 from __future__ import annotations
@@ -111,7 +114,7 @@ class Moments:
 
     Build with :func:`moments` (arrays) or :func:`moments_from_chunks` (a record read
     piece by piece); share between the orders of a sweep. :meth:`evaluate` passes
-    over the record once more per call (a few dense products per block).
+    over the record once more per call (one dense product per piece).
 
     Attributes
     ----------

@@ -256,7 +256,7 @@ def _cluster_shares(grouped: Clustering, u, y, vectors, q, sv, dt, fraction
     """MRM share of each physical cluster's mode in the ORSE model of its highest order,
     and the smallest share kept there."""
     from .moments import moments
-    from .orse import _realise
+    from .orse import _realise_many
     from .ranking import mrm
     from .validate import prediction_error
 
@@ -266,8 +266,10 @@ def _cluster_shares(grouped: Clustering, u, y, vectors, q, sv, dt, fraction
             by_order.setdefault(c.orders[-1], []).append(i)
     shares, limits = {}, {}
     stats = moments(u, y) if by_order else None  # one pass serves every order
-    for n, members in by_order.items():
-        fit = _realise(u, y, vectors, n, q, sv, dt, False, False, stats)
+    # every order's least squares from one evaluation of the statistics
+    fits = _realise_many(u, y, [(vectors, n, q, sv) for n in by_order], dt, False, False,
+                         stats) if by_order else []
+    for (n, members), fit in zip(by_order.items(), fits, strict=True):
         modal = fit.modal
         if fraction is None:
             with np.errstate(all="ignore"):
