@@ -202,13 +202,15 @@ class Moments:
                 h[:, s, :] = _block_recursion(step, rev[s], state[:, s])
             h2 = np.concatenate([h.real.reshape(nb, r * p), h.imag.reshape(nb, r * p)], axis=1)
             xb = np.concatenate([ub, yb])  # (r + m, nb, L)
-            m_h += np.matmul(xb.transpose(0, 2, 1), h2)
+            # a growing pole's sums overflow to inf: the Gram check then falls back to QR
+            with np.errstate(over="ignore", invalid="ignore"):
+                m_h += np.matmul(xb.transpose(0, 2, 1), h2)
             if with_free:
                 with np.errstate(over="ignore", under="ignore", invalid="ignore"):
                     lead = start_pow[None, :] * np.power(step[None, :], np.arange(nb)[:, None])
                     start_pow = start_pow * np.power(step, nb)
-                m_free += np.matmul(xb.transpose(0, 2, 1),
-                                    np.concatenate([lead.real, lead.imag], axis=1))
+                    m_free += np.matmul(xb.transpose(0, 2, 1),
+                                        np.concatenate([lead.real, lead.imag], axis=1))
             last_state = h[-1].T  # (p, r)
             last_block = ub[:, -1, :]
             state = step[:, None] * last_state + rev[:, -1, :].T
@@ -303,7 +305,8 @@ def _block_recursion(step: np.ndarray, drive: np.ndarray, start: np.ndarray) -> 
         expo = np.where(j < i, i - 1 - j, 0)
         tri = np.where((j < i)[None], np.power(step[:, None, None], expo[None]), 0.0)  # (p,G+1,G)
         lead = np.power(step[:, None], np.arange(GROUP + 1)[None, :])  # (p, G+1)
-    partial = tri @ grouped  # (p, G+1, groups): sum_{j<i} step^(i-1-j) drive_(g, j)
+    with np.errstate(over="ignore", invalid="ignore"):  # a growing pole: inf, caught later
+        partial = tri @ grouped  # (p, G+1, groups): sum_{j<i} step^(i-1-j) drive_(g, j)
     starts = np.empty((p, n_groups), complex)
     s = np.asarray(start, dtype=complex)
     for g in range(n_groups):
