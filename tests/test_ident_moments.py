@@ -121,3 +121,49 @@ def test_sweep_rows_equal_single_fits_and_need_no_simulation():
         single = ident.fit(u, y, plant.dt, row.order, 35,
                            preprocess_options=ident.PreprocessOptions.off())
         assert np.allclose(row.delta, single.delta, rtol=1e-9)
+
+
+@pytest.mark.parametrize("estimate_d, estimate_x0", [(False, False), (True, True)])
+def test_several_models_solved_together_equal_each_solved_alone(estimate_d, estimate_x0):
+    """One evaluation for every model's poles (a sweep) gives each model's own solution."""
+    from ident.lstsq import solve_input_matrices
+
+    plant, u, y = _data(PLANTS["slow real pole near 1"], x0=estimate_x0)
+    modals = [ident.orse(u, y, n, 30).modal for n in (3, 4, 5, 6)]
+    stats = mom.moments(u, y)
+    together = solve_input_matrices(modals, u, y, estimate_d=estimate_d,
+                                    estimate_x0=estimate_x0, stats=stats)
+    assert len(together) == len(modals)
+    for modal, joint in zip(modals, together, strict=True):
+        alone = solve_input_matrix(modal, u, y, estimate_d=estimate_d, estimate_x0=estimate_x0,
+                                   stats=stats)
+        qr = solve_input_matrix(modal, u, y, estimate_d=estimate_d, estimate_x0=estimate_x0,
+                                method="qr")
+        assert joint.method == alone.method == "moments"
+        assert _rel(joint.B, alone.B) < 1e-10 and _rel(joint.sse, alone.sse) < 1e-10
+        assert _rel(joint.B, qr.B) < 1e-6 and _rel(joint.sse, qr.sse) < 1e-6
+        if estimate_x0:
+            assert _rel(joint.eta0, alone.eta0) < 1e-10
+
+
+def test_near_unit_sums_batched_in_one_pass_equal_the_signals():
+    rng = np.random.default_rng(8)
+    u, y = rng.standard_normal((3000, 2)), rng.standard_normal((3000, 1))
+    mo = mom.moments_from_chunks(mom.in_memory(u, y, 640))
+    atoms = [("h", 1.0 - 1e-9 + 0j, 0), ("h", 0.999 + 0.04j, 1), ("g", 0.99 + 0.0j, None),
+             ("u", None, 1)]
+    requests = [(a, b, conj) for a in atoms for b in atoms for conj in (False, True)]
+    batched = mo.direct_sums(requests)
+
+    def signal(atom):
+        kind, lam, s = atom
+        if kind == "h":
+            return first_order(lam, u[:, s])
+        if kind == "g":
+            return np.power(lam, np.arange(3000))
+        return u[:, s]
+
+    for (a, b, conj), value in zip(requests, batched, strict=True):
+        other = np.conj(signal(b)) if conj else signal(b)
+        expected = complex(np.sum(signal(a) * other))
+        assert abs(value - expected) <= 1e-12 * max(abs(expected), 1.0)
