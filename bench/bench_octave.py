@@ -59,11 +59,13 @@ pkg load control
 d = load('{data}');
 dat = iddata(d.y, d.u, {dt});
 t = zeros(1, {repeat});
+cpu = zeros(1, {repeat});
 for i = 1:{repeat}
-  tic; [sys, x0, info] = moen4(dat, {order}{opts}); t(i) = toc;
+  c0 = cputime; tic; [sys, x0, info] = moen4(dat, {order}{opts}); t(i) = toc;
+  cpu(i) = cputime - c0;
 end
 [a, b, c, dd] = ssdata(sys);
-save('-v7', '{out}', 'a', 'b', 'c', 'dd', 't');
+save('-v7', '{out}', 'a', 'b', 'c', 'dd', 't', 'cpu');
 """
 
 
@@ -78,12 +80,13 @@ def worker_flexrig(data: str) -> None:
     import scipy.signal  # noqa: F401  imported lazily by ident: not part of the fit's time
 
     ident.fit(u[:3000], y[:3000], DT, ORDER, Q, preprocess_options=off)  # warm: lazy imports
-    times = []
+    times, cpu = [], []
     for _ in range(REPEAT):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = ident.fit(u, y, DT, ORDER, Q, preprocess_options=off)
         delta = res.delta_mean
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     # what moen4 returns besides A, B, C: D, the initial state and the Kalman gain (with
     # the noise covariances); for information
     full = []
@@ -94,6 +97,7 @@ def worker_flexrig(data: str) -> None:
         full_delta = res_full.delta_mean
         full.append(time.perf_counter() - t0)
     emit({"fit_s": sorted(times)[len(times) // 2], "delta_mean": delta,
+          "fit_cpu_s": sorted(cpu)[len(cpu) // 2],
           "full_s": sorted(full)[len(full) // 2], "full_delta_mean": full_delta,
           "full_kalman": res_full.innovation is not None})
 
@@ -192,6 +196,7 @@ def main(argv=None) -> None:
                 continue
             m = scipy.io.loadmat(out)
             oct_s = float(np.median(np.ravel(m["t"])))
+            oct_cpu = float(np.median(np.ravel(m["cpu"])))
             y_hat = ident.simulate((m["a"], m["b"], m["c"], m["dd"]), u)
             oct_delta = ident.prediction_error(y, y_hat)[1]
             ratio = oct_s / flex["fit_s"]
@@ -208,7 +213,10 @@ def main(argv=None) -> None:
                            baseline=f"Octave moen4 {fmt(oct_s)} s", ratio=ratio,
                            ratio_text=f"flexrig {fmt(ratio)}x faster",
                            note=f"same data and order, K={k:,}; flexrig {fmt(flex['fit_s'])} s "
-                                f"(q={Q})"))
+                                f"(q={Q}); in each process's CPU time (less moved by other "
+                                f"work): Octave {fmt(oct_cpu)} s, flexrig "
+                                f"{fmt(flex['fit_cpu_s'])} s, "
+                                f"{fmt(oct_cpu / flex['fit_cpu_s'])}x"))
             if headline:
                 full = oct_s / flex["full_s"]
                 rep.add(Figure(f"flexrig (D + x0 + Kalman gain) vs Octave moen4 ({label}), time",

@@ -35,7 +35,7 @@ import sys
 import time
 from pathlib import Path
 
-from benchlib import Figure, Report, emit, fmt, median_time, run_worker
+from benchlib import Figure, Report, emit, fmt, median_time, median_times, run_worker
 from workloads import DT, HOUR_SAMPLES, paper_window, plant_data
 
 ORDERS = range(13, 21)
@@ -145,14 +145,16 @@ def _sweep_ratio(rep: Report, u, y, dt, label: str, repeat: int) -> None:
     def one_sweep():
         return [r.delta for r in ident.sweep(u, y, dt, ORDERS)]
 
-    fit_s = median_time(one_fit, repeat)
-    sweep_s = median_time(one_sweep, repeat)
+    fit_s, fit_cpu = median_times(one_fit, repeat)
+    sweep_s, sweep_cpu = median_times(one_sweep, repeat)
     ratio = sweep_s / fit_s
     rep.add(Figure(f"sweep 13-20 / one fit, K={u.shape[0]:,}", ratio, "x one fit", 1.3,
                    baseline=f"one fit n={TOP} q={Q} {fmt(fit_s * 1e3)} ms", ratio=ratio,
                    ratio_text=f"{fmt(ratio)}x the fit",
                    note=f"{label}; sweep {fmt(sweep_s * 1e3)} ms, prediction errors of every "
-                        f"order included; median of {repeat}"))
+                        f"order included; median of {repeat}; in this process's CPU time "
+                        f"(less moved by other work) fit {fmt(fit_cpu * 1e3)} ms, sweep "
+                        f"{fmt(sweep_cpu * 1e3)} ms, {fmt(sweep_cpu / fit_cpu)}x"))
 
 
 def main(argv=None) -> None:

@@ -207,6 +207,24 @@ def median_time(fn: Callable[[], object], repeat: int, warmup: int = 1) -> float
     return statistics.median(times)
 
 
+def median_times(fn: Callable[[], object], repeat: int, warmup: int = 1) -> tuple[float, float]:
+    """Median wall time and median CPU time of this process (s) of ``repeat`` calls.
+
+    The CPU time counts only this process's work, so on a machine shared with other
+    work it moves less than the wall time (the BLAS threads are pinned to 1 here; memory
+    bandwidth and caches are still shared, so it is not immune).
+    """
+    for _ in range(warmup):
+        fn()
+    wall, cpu = [], []
+    for _ in range(max(1, repeat)):
+        t0, c0 = time.perf_counter(), time.process_time()
+        fn()
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return statistics.median(wall), statistics.median(cpu)
+
+
 # ---- memory -------------------------------------------------------------------------------------
 def _status_kib(key: str) -> float | None:
     try:
