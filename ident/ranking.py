@@ -26,7 +26,7 @@ import numpy as np
 import scipy.linalg
 
 from .modal import ModalForm
-from .simulate import mode_responses
+from .simulate import first_order, mode_responses
 
 
 def _scaled(modal: ModalForm, output_scale: Sequence[float] | None) -> ModalForm:
@@ -57,8 +57,27 @@ def mrm(modal: ModalForm, u: np.ndarray, output_scale: Sequence[float] | None = 
     [0.995, 1.998]
     """
     modal = _scaled(modal, output_scale)
-    return np.array([float(np.max(np.mean(np.abs(resp), axis=0)))
-                     for _, resp in mode_responses(modal, u)])
+    u = np.asarray(u, dtype=float)
+    u = u[:, None] if u.ndim == 1 else u
+    if u.ndim != 2 or u.shape[1] != modal.r:  # the same refusal as the simulation
+        next(mode_responses(modal, u), None)
+    ones = np.ones(u.shape[0])
+    out = []
+    for mode in modal.modes:
+        i = mode.index[0]
+        if mode.is_pair:
+            eta = first_order(modal.lam[i], u @ modal.B[i])
+            # 2 Re(c eta) for every output at once: [Re eta, Im eta] (K, 2) times (2, m)
+            parts = np.column_stack([eta.real, eta.imag])
+            weights = np.vstack([2.0 * modal.C[:, i].real, -2.0 * modal.C[:, i].imag])
+        else:
+            parts = first_order(modal.lam[i].real, u @ modal.B[i].real)[:, None]
+            weights = modal.C[:, i].real[None, :]
+        with np.errstate(over="ignore", invalid="ignore"):  # a growing mode: inf
+            resp = np.abs(parts @ weights)  # (K, m)
+            # the mean along the record as one product (numpy's first-axis mean is slow)
+            out.append(float(np.max(ones @ resp)) / u.shape[0])
+    return np.array(out)
 
 
 def msv(modal: ModalForm, n_samples: int, output_scale: Sequence[float] | None = None

@@ -273,7 +273,7 @@ def _cluster_shares(grouped: Clustering, u, y, vectors, q, sv, dt, fraction
         modal = fit.modal
         if fraction is None:
             with np.errstate(all="ignore"):
-                limit = significance_share(prediction_error(y, fit.y_hat)[1])
+                limit = significance_share(_mean_delta(fit, y, prediction_error))
         else:
             limit = float(fraction)
         values = mrm(modal, u)
@@ -285,6 +285,20 @@ def _cluster_shares(grouped: Clustering, u, y, vectors, q, sv, dt, fraction
             shares[i] = float(values[k]) / top
             limits[i] = limit
     return shares, limits
+
+
+def _mean_delta(fit, y, prediction_error) -> float:
+    """Mean eq-40 ratio of an ORSE fit: from its least-squares squared errors (no
+    simulation) unless they are unreliable (a nearly exact fit, a QR solution), as
+    :class:`ident.fit.FitResult` decides."""
+    from .fit import SSE_RELIABLE
+
+    lsq = fit.input_fit
+    with np.errstate(divide="ignore", invalid="ignore"):
+        delta = np.sqrt(lsq.sse / lsq.yy)
+    if lsq.method == "moments" and np.all(delta > SSE_RELIABLE):
+        return float(np.mean(delta))
+    return prediction_error(y, fit.y_hat)[1]
 
 
 def default_min_count(n_orders: int, fraction: float = MIN_FRACTION) -> int:
