@@ -87,18 +87,31 @@ def worker_flexrig(data: str) -> None:
         delta = res.delta_mean
         times.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
-    # what moen4 returns besides A, B, C: D, the initial state and the Kalman gain (with
-    # the noise covariances); for information
+    emit({"fit_s": sorted(times)[len(times) // 2], "delta_mean": delta,
+          "fit_cpu_s": sorted(cpu)[len(cpu) // 2]})
+
+
+def worker_full(data: str) -> None:
+    """What moen4 returns besides A, B, C: D, the initial state and the Kalman gain (with
+    the noise covariances); in its own worker, so the bare fit's peak memory is its own."""
+    import numpy as np
+
+    import ident
+
+    z = np.load(data)
+    u, y = z["u"], z["y"]
+    off = ident.PreprocessOptions.off()
+    import scipy.signal  # noqa: F401
+
+    opts = dict(preprocess_options=off, estimate_d=True, estimate_x0=True, innovation=True)
+    ident.fit(u[:3000], y[:3000], DT, ORDER, Q, **opts)
     full = []
     for _ in range(REPEAT):
         t0 = time.perf_counter()
-        res_full = ident.fit(u, y, DT, ORDER, Q, preprocess_options=off, estimate_d=True,
-                             estimate_x0=True, innovation=True)
+        res_full = ident.fit(u, y, DT, ORDER, Q, **opts)
         full_delta = res_full.delta_mean
         full.append(time.perf_counter() - t0)
-    emit({"fit_s": sorted(times)[len(times) // 2], "delta_mean": delta,
-          "fit_cpu_s": sorted(cpu)[len(cpu) // 2],
-          "full_s": sorted(full)[len(full) // 2], "full_delta_mean": full_delta,
+    emit({"full_s": sorted(full)[len(full) // 2], "full_delta_mean": full_delta,
           "full_kalman": res_full.innovation is not None})
 
 
@@ -135,10 +148,14 @@ def _octave_ok() -> str:
 def main(argv=None) -> None:
     def extra(p: argparse.ArgumentParser) -> None:
         p.add_argument("--worker", metavar="NPZ", help=argparse.SUPPRESS)
+        p.add_argument("--worker-full", metavar="NPZ", help=argparse.SUPPRESS)
 
     args = benchlib.parse_args(__doc__.splitlines()[0], argv, extra)
     if args.worker:
         worker_flexrig(args.worker)
+        return
+    if args.worker_full:
+        worker_full(args.worker_full)
         return
     import numpy as np
     import scipy.io
@@ -159,6 +176,13 @@ def main(argv=None) -> None:
         if not rows:
             raise SystemExit(f"flexrig worker failed: {proc.stderr[-500:]}")
         flex = rows[-1]
+        proc, _ = _run_measured([sys.executable, str(Path(__file__)), "--worker-full",
+                                 str(npz)], 600)
+        full_rows = [json.loads(line) for line in proc.stdout.splitlines()
+                     if line.startswith("{\"full_s\"")]
+        if not full_rows:
+            raise SystemExit(f"flexrig worker (full) failed: {proc.stderr[-500:]}")
+        flex.update(full_rows[-1])
         rep.add(Figure(f"flexrig ident.fit K={k:,} n={ORDER} q={Q}", flex["fit_s"], "s",
                        note=f"no preprocessing, median of {REPEAT} after a warm-up fit of "
                             "3,000 samples (imports); A, B, C (D = 0, starting at rest) and "
