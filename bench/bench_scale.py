@@ -35,7 +35,7 @@ import sys
 import time
 from pathlib import Path
 
-from benchlib import Figure, Report, emit, fmt, median_time, median_times, run_worker
+from benchlib import Figure, Report, emit, fmt, median_times, run_worker
 from workloads import DT, HOUR_SAMPLES, paper_window, plant_data
 
 ORDERS = range(13, 21)
@@ -207,15 +207,19 @@ def main(argv=None) -> None:
             prep = ident.preprocess(u, y, DT, ident.PreprocessOptions.for_outputs(outputs))
             return ident.stabilization(prep.u, prep.y, DT, range(2, 41))
 
-        fit_s = median_time(one_fit, 3)
-        diag_s = median_time(diagram, 3)
+        fit_s, fit_cpu = median_times(one_fit, 3)
+        diag_s, diag_cpu = median_times(diagram, 3)
         sd = diagram()
         ratio = diag_s / fit_s
+        physical = sum(1 for c in sd.clusters if c.physical)
         rep.add(Figure("stabilisation diagram 2-40 / one fit, 1 h", ratio, "x one fit", 2.0,
                        baseline=f"one fit n={TOP} q={Q} {fmt(fit_s)} s", ratio=ratio,
                        ratio_text=f"{fmt(ratio)}x the fit",
                        note=f"preprocessing + ident.stabilization, q={sd.block_rows}, "
-                            f"{len(sd.clusters)} physical poles; {fmt(diag_s)} s; median of 3"))
+                            f"{physical} physical poles (each checked by its MRM in the model "
+                            f"of its highest order, simulated); {fmt(diag_s)} s; median of 3; "
+                            f"in this process's CPU time fit {fmt(fit_cpu)} s, diagram "
+                            f"{fmt(diag_cpu)} s, {fmt(diag_cpu / fit_cpu)}x"))
 
     if args.day and not args.quick:
         path, write_s = day_recording()
