@@ -33,11 +33,12 @@ from .errors import ResourceError
 #: samples processed per chunk by :func:`lag_sums` (bounds the temporary copies)
 CHUNK_SAMPLES = 1 << 17
 #: :func:`lag_sums` cuts the signal into blocks of ``q / LAG_SPLIT`` samples: each block
-#: against itself and the next ``LAG_SPLIT`` blocks holds every lag below ``q``. 2 wastes
-#: fewer products (``1 + 1/SPLIT`` instead of 2 times those needed, about 1.3x faster)
-#: but sums in another order; 1 keeps the rounding of the products as it was (the
-#: diagram's computational poles on exact data are rounding, see the docstring example
-#: of :func:`ident.stability_diagram.stabilization`)
+#: against itself and the next ``LAG_SPLIT`` blocks holds every lag below ``q``. 2 forms
+#: ``1 + 1/SPLIT`` times the products needed instead of 2 times (about 1.3x faster than
+#: 1); larger splits make the blocks too small for BLAS to gain more. The sums' order
+#: differs between splits only in rounding (the diagram's computational poles on exact
+#: data are rounding: the docstring example of
+#: :func:`ident.stability_diagram.stabilization` keeps its one physical pole with 2)
 LAG_SPLIT = 2
 
 
