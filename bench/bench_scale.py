@@ -35,7 +35,7 @@ import sys
 import time
 from pathlib import Path
 
-from benchlib import Figure, Report, emit, fmt, median_time, run_worker
+from benchlib import Figure, Report, emit, fmt, median_times, run_worker
 from workloads import DT, HOUR_SAMPLES, paper_window, plant_data
 
 ORDERS = range(13, 21)
@@ -145,14 +145,16 @@ def _sweep_ratio(rep: Report, u, y, dt, label: str, repeat: int) -> None:
     def one_sweep():
         return [r.delta for r in ident.sweep(u, y, dt, ORDERS)]
 
-    fit_s = median_time(one_fit, repeat)
-    sweep_s = median_time(one_sweep, repeat)
+    fit_s, fit_cpu = median_times(one_fit, repeat)
+    sweep_s, sweep_cpu = median_times(one_sweep, repeat)
     ratio = sweep_s / fit_s
     rep.add(Figure(f"sweep 13-20 / one fit, K={u.shape[0]:,}", ratio, "x one fit", 1.3,
                    baseline=f"one fit n={TOP} q={Q} {fmt(fit_s * 1e3)} ms", ratio=ratio,
                    ratio_text=f"{fmt(ratio)}x the fit",
                    note=f"{label}; sweep {fmt(sweep_s * 1e3)} ms, prediction errors of every "
-                        f"order included; median of {repeat}"))
+                        f"order included; median of {repeat}; in this process's CPU time "
+                        f"(less moved by other work) fit {fmt(fit_cpu * 1e3)} ms, sweep "
+                        f"{fmt(sweep_cpu * 1e3)} ms, {fmt(sweep_cpu / fit_cpu)}x"))
 
 
 def main(argv=None) -> None:
@@ -205,15 +207,19 @@ def main(argv=None) -> None:
             prep = ident.preprocess(u, y, DT, ident.PreprocessOptions.for_outputs(outputs))
             return ident.stabilization(prep.u, prep.y, DT, range(2, 41))
 
-        fit_s = median_time(one_fit, 3)
-        diag_s = median_time(diagram, 3)
+        fit_s, fit_cpu = median_times(one_fit, 3)
+        diag_s, diag_cpu = median_times(diagram, 3)
         sd = diagram()
         ratio = diag_s / fit_s
+        physical = sum(1 for c in sd.clusters if c.physical)
         rep.add(Figure("stabilisation diagram 2-40 / one fit, 1 h", ratio, "x one fit", 2.0,
                        baseline=f"one fit n={TOP} q={Q} {fmt(fit_s)} s", ratio=ratio,
                        ratio_text=f"{fmt(ratio)}x the fit",
                        note=f"preprocessing + ident.stabilization, q={sd.block_rows}, "
-                            f"{len(sd.clusters)} physical poles; {fmt(diag_s)} s; median of 3"))
+                            f"{physical} physical poles (each checked by its MRM in the model "
+                            f"of its highest order, simulated); {fmt(diag_s)} s; median of 3; "
+                            f"in this process's CPU time fit {fmt(fit_cpu)} s, diagram "
+                            f"{fmt(diag_cpu)} s, {fmt(diag_cpu / fit_cpu)}x"))
 
     if args.day and not args.quick:
         path, write_s = day_recording()

@@ -27,13 +27,16 @@ any set of poles:
 
   (``sum'`` over ``k < K-1``), and the same for ``sum_k lam^k h_mu(k)``.
 
-The polynomials of degree ``K`` are evaluated at all poles of a model at once as
-one matrix product (Horner in blocks of :data:`BLOCK` samples), so a model's
-least-squares problem costs ``O(K n)`` multiply-adds in a dense product instead of
-``n`` recursive filters and a QR of a ``K x n`` matrix; the correlations are shared
-by every order of a sweep. Where ``1 - lam mu`` is tiny (poles on the unit circle)
-the relation cancels, and those few sums are computed from the signals instead
-(:data:`NEAR_UNIT`).
+The polynomials of degree ``K`` are evaluated at all poles at once in blocks of
+:data:`BLOCK` samples: each filter's value at every block start comes from one
+recursion over the blocks, and its sums against the record are one matrix product
+per piece, the record's long axis inside (``M[c, t] = sum_b x_c(b, t) h_b``), then
+``sum_t lam^t M[c, t]``. A model's least-squares problem thus costs ``O(K n)``
+multiply-adds in dense products instead of ``n`` recursive filters and a QR of a
+``K x n`` matrix, and a sweep evaluates every order's poles in one call (one pass,
+:func:`ident.lstsq.solve_input_matrices`). Where ``1 - lam mu`` is tiny (poles on the
+unit circle) the relation cancels, and those few sums are computed from the signals
+instead (:data:`NEAR_UNIT`), all in one more pass.
 """
 
 from __future__ import annotations
@@ -111,7 +114,7 @@ class Moments:
 
     Build with :func:`moments` (arrays) or :func:`moments_from_chunks` (a record read
     piece by piece); share between the orders of a sweep. :meth:`evaluate` passes
-    over the record once more per call (a few dense products per block).
+    over the record once more per call (one dense product per piece).
 
     Attributes
     ----------
@@ -176,7 +179,6 @@ class Moments:
             powers = np.power(lams[None, :], t[:, None])  # (L, p): lam^t
             reverse = powers[::-1]  # lam^(L-1-t)
             step = np.power(lams, span)  # lam^L
-        both = np.hstack([powers.real, powers.imag])
         both_rev = np.hstack([reverse.real, reverse.imag])
         state = np.zeros((p, r), complex)  # h(lam, s) at the start of the current block
         start_pow = np.ones(p, complex)  # lam^(first sample of the current block)
@@ -186,26 +188,41 @@ class Moments:
         free_y = np.zeros((p, m), complex)
         last_state = np.zeros((p, r), complex)
         last_block = np.zeros((r, span))
+        # sums over blocks first, as products with the record's long axis inside (BLAS at
+        # its best): M[c, t, s, p] = sum_b x_c(b, t) h_b(lam_p, s); then sum_t lam_p^t M
+        # (the same sums as sum_b h_b sum_t lam^t x_b(t), in another order)
+        m_h = np.zeros((r + m, span, 2 * r * p))
+        m_free = np.zeros((r + m, span, 2 * p)) if with_free else None
         for ub, yb in self._pieces():  # (r, nb, L), (m, nb, L)
             nb = ub.shape[1]
-
-            s_u, s_y = _gemm(ub, both, p), _gemm(yb, both, p)  # sum_t lam^t x_b(t)
             rev = _gemm(ub, both_rev, p)  # sum_j lam^(L-1-j) u_b(j)
             # h at every block start: H_{b+1} = lam^L H_b + rev_b (a recursion over blocks)
-            h = np.empty((r, nb, p), complex)
+            h = np.empty((nb, r, p), complex)
             for s in range(r):
-                h[s] = _block_recursion(step, rev[s], state[:, s])
-            ph_u += np.einsum("sbp,tbp->pst", h, s_u)
-            ph_y += np.einsum("sbp,cbp->psc", h, s_y)
+                h[:, s, :] = _block_recursion(step, rev[s], state[:, s])
+            h2 = np.concatenate([h.real.reshape(nb, r * p), h.imag.reshape(nb, r * p)], axis=1)
+            xb = np.concatenate([ub, yb])  # (r + m, nb, L)
+            # a growing pole's sums overflow to inf: the Gram check then falls back to QR
+            with np.errstate(over="ignore", invalid="ignore"):
+                m_h += np.matmul(xb.transpose(0, 2, 1), h2)
             if with_free:
                 with np.errstate(over="ignore", under="ignore", invalid="ignore"):
                     lead = start_pow[None, :] * np.power(step[None, :], np.arange(nb)[:, None])
-                free_u += np.einsum("sbp,bp->ps", s_u, lead)
-                free_y += np.einsum("cbp,bp->pc", s_y, lead)
-                start_pow = start_pow * np.power(step, nb)
-            last_state = h[:, -1, :].T
+                    start_pow = start_pow * np.power(step, nb)
+                    m_free += np.matmul(xb.transpose(0, 2, 1),
+                                        np.concatenate([lead.real, lead.imag], axis=1))
+            last_state = h[-1].T  # (p, r)
             last_block = ub[:, -1, :]
             state = step[:, None] * last_state + rev[:, -1, :].T
+        mh = (m_h[:, :, : r * p] + 1j * m_h[:, :, r * p:]).reshape(r + m, span, r, p)
+        ph = np.einsum("tp,ctsp->psc", powers, mh)  # (p, r, r + m)
+        ph_u += ph[:, :, :r]
+        ph_y += ph[:, :, r:]
+        if with_free:
+            mf = m_free[:, :, :p] + 1j * m_free[:, :, p:]  # (r + m, L, p)
+            fr = np.einsum("tp,ctp->pc", powers, mf)
+            free_u += fr[:, :r]
+            free_y += fr[:, r:]
         # the sums inside the blocks: sum_l lam^(l-1) within(l)
         inside = np.zeros((p, span), complex)
         inside[:, 1:] = powers[:-1].T
@@ -223,28 +240,40 @@ class Moments:
 
     def direct_sum(self, a: tuple, b: tuple, conj: bool) -> complex:
         """``sum_k A(k) B(k)`` (``conj B`` when asked) of two atoms from their samples."""
+        return self.direct_sums([(a, b, conj)])[0]
+
+    def direct_sums(self, requests: list[tuple[tuple, tuple, bool]]) -> list[complex]:
+        """:meth:`direct_sum` of several ``(a, b, conj)`` in one pass over the record
+        (each atom's signal formed once per piece, real for a real pole)."""
         from .simulate import first_order
 
-        total = 0.0 + 0.0j
+        totals = [0.0 + 0.0j] * len(requests)
+        if not requests:
+            return totals
+        atoms = list(dict.fromkeys(atom for a, b, _ in requests for atom in (a, b)))
         offset = 0
         states: dict[tuple, complex] = {}
         for uc, _ in self.chunks():
             k = uc.shape[0]
             signals = {}
-            for atom in dict.fromkeys((a, b)):
+            for atom in atoms:
                 kind, lam, s = atom
+                real = lam is not None and complex(lam).imag == 0
+                pole = float(np.real(lam)) if real else lam
                 if kind == "h":
-                    x = first_order(lam, uc[:, s], states.get(atom, 0.0))
-                    states[atom] = lam * x[-1] + uc[-1, s]  # h at the next piece's start
+                    x = first_order(pole, uc[:, s], states.get(atom, 0.0))
+                    nxt = pole * x[-1] + uc[-1, s]  # h at the next piece's start
+                    states[atom] = float(nxt) if real else complex(nxt)
                 elif kind == "g":
-                    x = np.power(complex(lam), offset + np.arange(k))
+                    x = np.power(pole, offset + np.arange(k))
                 else:
                     x = uc[:, s]
                 signals[atom] = x
-            other = np.conj(signals[b]) if conj else signals[b]
-            total += complex(np.sum(signals[a] * other))
+            for i, (a, b, conj) in enumerate(requests):
+                other = np.conj(signals[b]) if conj else signals[b]
+                totals[i] += complex(np.dot(signals[a], other))
             offset += k
-        return total
+        return totals
 
 
 def _gemm(xb: np.ndarray, mat: np.ndarray, p: int) -> np.ndarray:
@@ -276,7 +305,8 @@ def _block_recursion(step: np.ndarray, drive: np.ndarray, start: np.ndarray) -> 
         expo = np.where(j < i, i - 1 - j, 0)
         tri = np.where((j < i)[None], np.power(step[:, None, None], expo[None]), 0.0)  # (p,G+1,G)
         lead = np.power(step[:, None], np.arange(GROUP + 1)[None, :])  # (p, G+1)
-    partial = tri @ grouped  # (p, G+1, groups): sum_{j<i} step^(i-1-j) drive_(g, j)
+    with np.errstate(over="ignore", invalid="ignore"):  # a growing pole: inf, caught later
+        partial = tri @ grouped  # (p, G+1, groups): sum_{j<i} step^(i-1-j) drive_(g, j)
     starts = np.empty((p, n_groups), complex)
     s = np.asarray(start, dtype=complex)
     for g in range(n_groups):
@@ -323,7 +353,7 @@ def moments_from_chunks(chunks: Chunks,
         uy += uc.T @ yc
         yy += np.einsum("kc,kc->c", yc, yc)
         d = yc - shift
-        ysum += d.sum(axis=0)
+        ysum += np.ones(d.shape[0]) @ d  # (a sum along the first axis is slow in numpy)
         ysq += np.einsum("kc,kc->c", d, d)
         ub, yb = _blocks(uc), _blocks(yc)  # (c, nb, L)
         if kept is not None:

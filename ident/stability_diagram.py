@@ -256,7 +256,7 @@ def _cluster_shares(grouped: Clustering, u, y, vectors, q, sv, dt, fraction
     """MRM share of each physical cluster's mode in the ORSE model of its highest order,
     and the smallest share kept there."""
     from .moments import moments
-    from .orse import _realise
+    from .orse import _realise_many
     from .ranking import mrm
     from .validate import prediction_error
 
@@ -266,12 +266,14 @@ def _cluster_shares(grouped: Clustering, u, y, vectors, q, sv, dt, fraction
             by_order.setdefault(c.orders[-1], []).append(i)
     shares, limits = {}, {}
     stats = moments(u, y) if by_order else None  # one pass serves every order
-    for n, members in by_order.items():
-        fit = _realise(u, y, vectors, n, q, sv, dt, False, False, stats)
+    # every order's least squares from one evaluation of the statistics
+    fits = _realise_many(u, y, [(vectors, n, q, sv) for n in by_order], dt, False, False,
+                         stats) if by_order else []
+    for (n, members), fit in zip(by_order.items(), fits, strict=True):
         modal = fit.modal
         if fraction is None:
             with np.errstate(all="ignore"):
-                limit = significance_share(prediction_error(y, fit.y_hat)[1])
+                limit = significance_share(_mean_delta(fit, y, prediction_error))
         else:
             limit = float(fraction)
         values = mrm(modal, u)
@@ -283,6 +285,20 @@ def _cluster_shares(grouped: Clustering, u, y, vectors, q, sv, dt, fraction
             shares[i] = float(values[k]) / top
             limits[i] = limit
     return shares, limits
+
+
+def _mean_delta(fit, y, prediction_error) -> float:
+    """Mean eq-40 ratio of an ORSE fit: from its least-squares squared errors (no
+    simulation) unless they are unreliable (a nearly exact fit, a QR solution), as
+    :class:`ident.fit.FitResult` decides."""
+    from .fit import SSE_RELIABLE
+
+    lsq = fit.input_fit
+    with np.errstate(divide="ignore", invalid="ignore"):
+        delta = np.sqrt(lsq.sse / lsq.yy)
+    if lsq.method == "moments" and np.all(delta > SSE_RELIABLE):
+        return float(np.mean(delta))
+    return prediction_error(y, fit.y_hat)[1]
 
 
 def default_min_count(n_orders: int, fraction: float = MIN_FRACTION) -> int:
