@@ -63,7 +63,7 @@ import numpy as np
 from .errors import OrderError
 
 #: bounds of the data-derived linkage cut-off distance
-CUT_BOUNDS = (0.02, 0.1)
+CUT_BOUNDS = (0.01, 0.1)
 #: real poles decaying more slowly than ``RESOLUTION_CYCLES / T`` Hz are not told apart
 RESOLUTION_CYCLES = 6.0
 #: a physical cluster spans at least this share of the best-supported cluster's orders
@@ -257,6 +257,29 @@ def two_groups(values: np.ndarray) -> float:
     return float(centres.mean())
 
 
+def robust_cut(log_distances: np.ndarray) -> float:
+    """Reynders et al.'s cut ``mean + 2 std`` of the recurring poles' log distances, with
+    the median and the scaled median absolute deviation (``1.4826 MAD``) in place of the
+    mean and the standard deviation.
+
+    The lower tail of those distances (poles that repeat almost exactly from one order
+    to the next, down to 1e-5) is long on a rig's data and inflated the plain standard
+    deviation two- to threefold, so the cut grew with how exactly the best poles
+    repeat rather than with how far a physical pole's members spread (seeds 2 and 3 of
+    the simulated rig: 0.044 and 0.053, which held a drifting artefact together).
+
+    Examples
+    --------
+    >>> ln = np.log([1e-3, 2e-3, 1.5e-3, 1e-3, 2e-3, 1.2e-3, 1.8e-3, 1e-5])
+    >>> round(robust_cut(ln), 4), round(math.exp(ln.mean() + 2 * ln.std()), 4)
+    (0.0032, 0.0217)
+    """
+    v = np.asarray(log_distances, dtype=float)
+    med = float(np.median(v))
+    mad = 1.4826 * float(np.median(np.abs(v - med)))
+    return math.exp(med + 2.0 * mad)
+
+
 def cluster_poles(poles: Sequence[Sequence[Any]], dt: float, samples: int,
                   options: ClusterOptions | None = None) -> Clustering:
     """Cluster the poles of a stabilisation diagram and mark the physical clusters.
@@ -317,8 +340,7 @@ def cluster_poles(poles: Sequence[Sequence[Any]], dt: float, samples: int,
     if options.distance is not None:
         cut = float(options.distance)
     elif tight.sum() >= 2:
-        ln = log_near[tight]
-        cut = float(np.clip(math.exp(ln.mean() + 2.0 * ln.std()), *CUT_BOUNDS))
+        cut = float(np.clip(robust_cut(log_near[tight]), *CUT_BOUNDS))
     else:
         cut = CUT_BOUNDS[0]
     # never stricter than the cut: a very tight group must not shed physical poles
