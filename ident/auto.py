@@ -20,6 +20,19 @@ is the ORSE model of these data at an order of the diagram, its poles are exactl
 that order's poles; otherwise the nearest physical cluster within the tolerances
 is used. A physical cluster keeps at most one mode (the one whose pole is its member,
 or the nearest). Every mode gets a reason, kept or dropped.
+
+**The rigid-body pole from another order.** A slow real pole (decay rate below the
+clustering's resolution ``res``, an integrator as far as the record can tell: a
+rigid-body mode) is found at many orders of a rig's diagram, yet the model being
+reduced may lack it: on the simulated rig's data an order-30 fit can merge it with
+the motor pole into one heavily damped pair (about 0.15 Hz, zeta 0.9) that is in no
+physical cluster. When no mode of the model stands for such a physical real cluster,
+the best-supported one is *borrowed*: its pole, input row and output column are taken
+from the ORSE model of the same data at the cluster's order nearest the model's
+(:class:`Borrowed`), it is kept when significant by MRM in that model, and the
+reduced model's input (or output) matrix is then re-fitted with it as with every
+kept mode (``ident.workflow.reduce_model``). Its reason says so; its label is the
+next one after the model's.
 """
 
 from __future__ import annotations
@@ -116,12 +129,44 @@ class Reason:
 
 
 @dataclass(frozen=True)
+class Borrowed:
+    """A mode of another order's ORSE model of the same data, kept in the reduction.
+
+    Attributes
+    ----------
+    label : str
+        The label it gets (the next after the reduced model's).
+    order : int
+        The order of the model it is taken from.
+    cluster : int
+        Its physical cluster in the diagram's clusters.
+    lam : complex
+    b : ndarray, shape (r,), complex
+        Its row of ``B_hat`` in that model (the data's units).
+    c : ndarray, shape (m,), complex
+        Its column of ``C_hat``.
+    """
+
+    label: str
+    order: int
+    cluster: int
+    lam: complex
+    b: np.ndarray
+    c: np.ndarray
+
+
+@dataclass(frozen=True)
 class AutoSelection:
-    """The modes ``--by auto`` keeps, a reason for every mode, and the diagram used."""
+    """The modes ``--by auto`` keeps, a reason for every mode, and the diagram used.
+
+    ``borrowed`` holds the modes taken from another order of the diagram (the
+    rigid-body pole the model lacks); their labels are in ``kept`` and ``reasons``.
+    """
 
     kept: list[str]
     reasons: list[Reason]
     diagram: StabilizationDiagram
+    borrowed: tuple[Borrowed, ...] = ()
 
 
 def diagram_orders(order: int, block_rows: int, n_samples: int, n_inputs: int,
@@ -256,11 +301,63 @@ def auto_select(modal: ModalForm, mrm_values: np.ndarray, u: np.ndarray, y: np.n
         reasons.append(Reason(mode.label, physical and significant, mode.freq_hz, mode.zeta,
                               count if physical else 0, float(value), share, why,
                               cluster if physical else None))
+    borrowed = _borrow_rigid(modal, u, y, block_rows, diagram, owner, order, share_min)
+    for extra, reason in borrowed:
+        kept.append(extra.label)
+        reasons.append(reason)
     if not kept:
         raise LabelError("no mode is both stable across orders and significant by MRM; "
                          "loosen the clustering or choose the modes with `keep`",
                          parameter="keep")
-    return AutoSelection(kept, reasons, diagram)
+    return AutoSelection(kept, reasons, diagram, tuple(b for b, _ in borrowed))
+
+
+def _rigid_clusters(diagram: StabilizationDiagram) -> list[int]:
+    """Physical clusters of real poles slower than the resolution (rigid-body poles),
+    best supported first."""
+    res = _res(diagram)
+    found = [i for i, c in enumerate(diagram.clusters)
+             if c.is_real and signed_rate(c.lam, diagram.dt) <= res]
+    return sorted(found, key=lambda i: -diagram.clusters[i].count)
+
+
+def _borrow_rigid(modal: ModalForm, u: np.ndarray, y: np.ndarray, block_rows: int,
+                  diagram: StabilizationDiagram, owner: dict[int, int], order: int,
+                  share_min: float) -> list[tuple[Borrowed, Reason]]:
+    """The rigid-body pole of the diagram when no mode of ``modal`` stands for one."""
+    from .orse import orse
+    from .ranking import mrm
+
+    rigid = _rigid_clusters(diagram)
+    if not rigid or any(i in owner for i in rigid):
+        return []
+    ci = rigid[0]
+    c = diagram.clusters[ci]
+    at = min(c.orders, key=lambda k: (abs(k - order), -k))
+    lam = next(mb.lam for mb in c.members if mb.order == at)
+    other = orse(u, y, at, block_rows, dt=modal.dt).modal
+    j = int(np.argmin([abs(mo.lam - lam) if mo.is_pair is False else np.inf
+                       for mo in other.modes]))
+    mode = other.modes[j]
+    values = mrm(other, u)
+    top = float(values.max()) if values.size and values.max() > 0 else 1.0
+    share = float(values[j]) / top
+    if share < share_min:
+        return []
+    label = str(modal.n + 1)
+    (k,) = mode.index
+    pair = [m for m in modal.modes if m.is_pair and m.zeta is not None and m.zeta > 0.5
+            and m.freq_hz is not None and m.freq_hz < 10 * max(_res(diagram), c.freq_hz)]
+    instead = (f" (its slow poles form the heavily damped pair {pair[0].label}, "
+               f"{pair[0].freq_hz:.3g} Hz, zeta {pair[0].zeta:.2f})" if pair else "")
+    why = (f"kept: the rigid-body pole ({_cluster_name(c)}, stable at {c.count} of "
+           f"{len(diagram.orders)} orders) is not among the order-{order} model's poles"
+           f"{instead}; taken from the order-{at} model of the same data, whose MRM "
+           f"{values[j]:.4g} is {100 * share:.3g}% of its largest")
+    extra = Borrowed(label, int(at), ci, complex(mode.lam.real), np.array(other.B[k]),
+                     np.array(other.C[:, k]))
+    return [(extra, Reason(label, True, None, None, c.count, float(values[j]), share, why,
+                           ci))]
 
 
 def _res(diagram: StabilizationDiagram) -> float:

@@ -297,6 +297,7 @@ def reduce_model(
         chosen = auto_select(original, values, u, prep.y, q, options=auto,
                              delta_mean=rows[0][2].delta_mean)
         keep, reasons, diagram = chosen.kept, chosen.reasons, chosen.diagram
+        scaled = with_borrowed(scaled, chosen.borrowed)
     else:
         if by not in ("mrm", "msv"):
             raise ValueError(f"rank by one of {', '.join(RANKINGS)}, got {by!r}")
@@ -322,6 +323,23 @@ def reduce_model(
     reduced_model = _innovation_of(reduced_model, u, prep.volts)
     return Reduction(list(keep), final.n, update, rows, reduced_model, volts, prep.y, scales,
                      reasons, diagram)
+
+
+def with_borrowed(modal: ModalForm, borrowed: Sequence[Any]) -> ModalForm:
+    """``modal`` with the modes ``--by auto`` took from another order of its diagram
+    appended (:class:`ident.auto.Borrowed`; a real pole each)."""
+    from .modal import Mode
+
+    if not borrowed:
+        return modal
+    lam, b, c, modes = list(modal.lam), list(modal.B), list(modal.C.T), list(modal.modes)
+    for extra in borrowed:
+        modes.append(Mode(extra.label, (len(lam),), complex(extra.lam.real), None, None))
+        lam.append(complex(extra.lam.real))
+        b.append(np.asarray(extra.b, dtype=complex))
+        c.append(np.asarray(extra.c, dtype=complex))
+    return dataclasses.replace(modal, lam=np.array(lam), B=np.array(b), C=np.array(c).T,
+                               modes=tuple(modes))
 
 
 def _innovation_of(model: Model, u: np.ndarray, y: np.ndarray) -> Model:

@@ -56,25 +56,20 @@ def check_against_the_table(modes, rows, rigid: bool):
 def test_auto_on_a_recorded_data_set_keeps_the_bending_modes(capsys, tmp_path):
     """The paper's data set 1 (10 s, nonlinear rig): a fast check of the picking."""
     modes, obj = auto_kept(capsys, tmp_path, RECORDINGS / "set1-open-loop-1.5V.mcap", 20)
-    check_against_the_table(modes, table(capsys), rigid=False)
-    assert all(r["why"].startswith("kept: stable at") for r in obj["reasons"] if r["kept"])
+    check_against_the_table(modes, table(capsys), rigid=True)
+    kept = [r for r in obj["reasons"] if r["kept"]]
+    assert sum(r["why"].startswith("kept: stable at") for r in kept) == 2
+    # the order-20 model has no slow real pole (a heavily damped 0.19 Hz pair instead):
+    # the rigid-body pole is borrowed from another order of the same diagram, and says so
+    (rigid,) = [r for r in kept if r["freq_hz"] is None]
+    assert rigid["label"] == "21" and obj["kept"][-1] == "21"
+    assert "rigid-body pole" in rigid["why"] and "not among the order-20 model's" in rigid["why"]
+    assert obj["clusters"][rigid["cluster"]]["real"]
     # the spurious poles of the nonlinear data are each dropped with a reason
     dropped = [r for r in obj["reasons"] if not r["kept"]]
     assert len(dropped) >= 6
     assert all("not in a physical cluster" in r["why"] or "MRM" in r["why"]
                or "another mode" in r["why"] for r in dropped)
-
-
-#: seeds of the 60 s recording on which the target is not met yet, and what goes wrong
-#: (README, "What --by auto still gets wrong"); strict, so a fix shows up as XPASS
-MISSED = {
-    2: "keeps a 17.4 Hz pair with zeta 0.53 (the tachometer filter's response to the "
-       "backlash) and a 1.2 Hz pair just above the MRM share",
-    3: "keeps a 17.0 Hz pair with zeta 0.52 (the same artefact); the order-30 model has "
-       "no real rigid-body pole (it and the motor pole form a 0.15 Hz pair, zeta 0.91)",
-    5: "the order-30 model has no real rigid-body pole (it and the motor pole form a "
-       "0.16 Hz pair, zeta 0.88)",
-}
 
 
 def record(capsys, out, seed, config=None):
@@ -91,11 +86,14 @@ def record(capsys, out, seed, config=None):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [
-    pytest.param(s, marks=pytest.mark.xfail(strict=True, reason=MISSED[s])) if s in MISSED
-    else s for s in range(1, 7)])
+@pytest.mark.parametrize("seed", range(1, 11))
 def test_auto_on_a_minute_of_the_simulated_rig(capsys, tmp_path, seed):
-    """The issue's target: 60 s open loop at the defaults, an order-30 fit, --by auto."""
+    """The issue's target: 60 s open loop at the defaults, an order-30 fit, --by auto.
+
+    Seeds 2 and 3 used to keep a drifting 17 Hz artefact (and seed 2 a 1.2 Hz pair)
+    under a linkage cut inflated by the lower tail of the distances; seeds 3, 5, 9 and
+    10 have no slow real pole in the order-30 model, and the rigid-body pole is
+    borrowed from the diagram (README, "What --by auto still gets wrong")."""
     rec = record(capsys, tmp_path / f"ol60-{seed}.mcap", seed)
     modes, obj = auto_kept(capsys, tmp_path, rec, 30)
     check_against_the_table(modes, table(capsys), rigid=True)
@@ -126,13 +124,15 @@ def test_the_damped_17_hz_pair_needs_backlash_and_the_tachometer_filter(capsys, 
 
 
 @pytest.mark.slow
-def test_the_damped_17_hz_pair_is_held_together_by_the_loose_data_derived_cut(capsys,
-                                                                             tmp_path):
-    """On seed 2 the data-derived linkage cut is about 0.044 and the pair's members,
-    drifting with the order, form one cluster; at a cut of 0.02 (what seeds 5 and 6
-    derive) they split and the target is met (the README's workaround)."""
+def test_the_damped_17_hz_pair_is_held_together_by_a_loose_cut(capsys, tmp_path):
+    """On seed 2 the robust data-derived linkage cut is below 0.02 and the target is met;
+    at 0.044 (what the plain ``mean + 2 std`` of the log distances gave, its standard
+    deviation inflated by their lower tail) the 17 Hz pair's members, drifting with the
+    order, form one cluster and the pair is kept again."""
     rec = record(capsys, tmp_path / "ol60.mcap", 2)
-    modes, obj = auto_kept(capsys, tmp_path, rec, 30,
-                           reduce_args=("--cluster-distance", "0.02"))
+    modes, obj = auto_kept(capsys, tmp_path, rec, 30)
     check_against_the_table(modes, table(capsys), rigid=True)
     assert obj["order"] == 5
+    loose, _ = auto_kept(capsys, tmp_path, rec, 30, reduce_args=("--cluster-distance", "0.044"))
+    damped = [m for m in loose if m.is_pair and m.zeta > 0.3]
+    assert [round(m.freq_hz) for m in damped] == [17], [(m.freq_hz, m.zeta) for m in loose]
