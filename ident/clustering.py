@@ -24,8 +24,10 @@ orders. The steps, each with a default taken from the data:
    away; a two-group split (k-means on the logarithm) separates the small distances of
    poles that recur from the large ones of poles that do not. The cut-off distance is
    ``mean + 2 std`` of the recurring poles' distances (on the log scale; Reynders et
-   al.'s rule), kept within [0.02, 0.1]; poles farther than both the split and the
-   cut-off from any pole of a neighbouring order are dropped.
+   al.'s rule) with the median and the scaled median absolute deviation in their place
+   (:func:`robust_cut`: the long lower tail of a rig's distances inflated the plain
+   standard deviation), kept within [0.01, 0.1]; poles farther than both the split and
+   the cut-off from any pole of a neighbouring order are dropped.
 4. **Hierarchical clustering** (``scipy.cluster.hierarchy``, average linkage) of the
    remaining poles, cut at that distance. A cluster keeps one pole
    per order (the one nearest its median).
@@ -39,6 +41,9 @@ orders. The steps, each with a default taken from the data:
    relative frequency spread (standard deviation over median) is within the cut distance
    and its relative damping spread within ten times that (damping ratios are estimated
    about ten times less precisely than frequencies; a noise pole's damping wanders).
+   Of two physical clusters of the same kind whose medians are within the cut distance
+   of each other, the one found at fewer orders is not physical (one resonance of a
+   nonlinear rig seen as two nearby poles; :func:`_without_shadows`).
 
 6. **Significance** (:func:`with_significance`): a physical cluster whose mode's MRM (eq 26)
    is below a share of the largest mode's, in the ORSE model of the cluster's highest
@@ -371,6 +376,7 @@ def cluster_poles(poles: Sequence[Sequence[Any]], dt: float, samples: int,
     clusters = []
     for mem in groups:
         clusters.append(_make_cluster(mem, flat, f, z, order, res, cut, needs[bool(real[mem[0]])]))
+    clusters = _without_shadows(clusters, cut, res)
     phys = sorted((c for c in clusters if c.physical), key=lambda c: (c.freq_hz, c.is_real))
     rest = sorted((c for c in clusters if not c.physical), key=lambda c: -c.count)
     return Clustering(tuple(phys + rest), cut, needs[False], res, int(len(idx)), needs[True])
@@ -401,6 +407,35 @@ def _make_cluster(mem, flat, f, z, order, res, cut, need) -> Cluster:
     return Cluster(freq, 1.0 if real else zm, complex(flat[rep][2].lam), real,
                    tuple(int(order[j]) for j in mem), flat[top][2].shape, f_std,
                    0.0 if real else z_std, members, physical, why)
+
+
+def _without_shadows(clusters: list[Cluster], cut: float, res: float) -> list[Cluster]:
+    """Step 5b: of two physical clusters of the same kind whose medians are within the cut
+    distance (frequency and damping), the one found at fewer orders is not physical.
+
+    A nonlinear rig's mode can come out as two nearby poles at the same orders (the
+    linear model spends two poles on a resonance whose frequency moves with the
+    amplitude); only one is the physical pole, the best-supported.
+    """
+    out = list(clusters)
+    ranked = sorted(range(len(out)), key=lambda i: -out[i].count)
+    for pos, i in enumerate(ranked):
+        c = out[i]
+        if not c.physical:
+            continue
+        for j in ranked[:pos]:
+            o = out[j]
+            if not o.physical or o.is_real != c.is_real:
+                continue
+            fc, fo = (max(c.freq_hz, res), max(o.freq_hz, res)) if c.is_real else (
+                c.freq_hz, o.freq_hz)
+            d = abs(fc - fo) / max(fc, fo, 1e-300) + abs(c.zeta - o.zeta)
+            if d <= cut:
+                out[i] = dataclasses.replace(c, physical=False, why=(
+                    f"{c.why}, but within the cut distance of the pole at {o.freq_hz:.4g} Hz, "
+                    f"found at more orders ({o.count}): the same physical pole"))
+                break
+    return out
 
 
 def significance_share(delta_mean: float) -> float:

@@ -172,3 +172,28 @@ def test_command_lists_json_and_plots_the_diagram(capsys, tmp_path):
     capsys.readouterr()
     assert main([*args, "--mac", "2"]) == 2
     assert "MAC threshold" in capsys.readouterr().err
+
+
+def test_a_weaker_cluster_next_to_a_physical_one_is_its_shadow():
+    """Step 5b: a resonance seen as two nearby poles at the same orders (a nonlinear rig's
+    mode) keeps one physical cluster, the one found at more orders."""
+    from ident.clustering import ClusterOptions, cluster_poles, robust_cut
+
+    rng = np.random.default_rng(0)
+    poles = []
+    for order in range(2, 32):
+        here = [pole(10.0 * (1 + 2e-4 * rng.standard_normal()), 0.02, order=order),
+                pole(25.0 * (1 + 2e-4 * rng.standard_normal()), 0.01, (0.3, 1.0), order=order)]
+        if 10 <= order < 24:  # the shadow: 0.3 % higher, a little more damped
+            here.append(pole(10.03 * (1 + 2e-4 * rng.standard_normal()), 0.028, order=order))
+        poles.append(here)
+    grouped = cluster_poles(poles, 0.01, 6000, ClusterOptions(distance=0.02, min_support=5))
+    assert [round(c.freq_hz) for c in grouped.physical] == [10, 25]
+    shadow = [c for c in grouped.clusters if not c.physical]
+    assert len(shadow) == 1 and shadow[0].count == 14 and "the same physical pole" in shadow[0].why
+    # a cut below their distance (0.003 + 0.008): no shadow, both physical
+    apart = cluster_poles(poles, 0.01, 6000, ClusterOptions(distance=0.008, min_support=5))
+    assert [round(c.freq_hz, 1) for c in apart.physical] == [10.0, 10.0, 25.0]
+    # the robust cut ignores a long lower tail of the nearest-neighbour distances
+    ln = np.log(np.r_[np.full(50, 1e-3), np.full(10, 1e-6)])
+    assert robust_cut(ln) == pytest.approx(1e-3) and math.exp(ln.mean() + 2 * ln.std()) > 0.01
