@@ -136,3 +136,36 @@ def test_the_damped_17_hz_pair_is_held_together_by_a_loose_cut(capsys, tmp_path)
     loose, _ = auto_kept(capsys, tmp_path, rec, 30, reduce_args=("--cluster-distance", "0.044"))
     damped = [m for m in loose if m.is_pair and m.zeta > 0.3]
     assert [round(m.freq_hz) for m in damped] == [17], [(m.freq_hz, m.zeta) for m in loose]
+
+
+@pytest.mark.slow
+def test_the_spread_of_the_rigs_bending_modes(capsys, tmp_path):
+    """The segment spread of the modes ``--by auto`` keeps (``ident modes --json``) on ten
+    seeds of the 60 s recording, against ``rig sim modes`` and against the scatter of
+    the estimates from seed to seed.
+
+    The first bending mode's table frequency lies within 3 sd in every case. The
+    second's estimate sits about 0.17 % (0.04 Hz) below the linearised table on every
+    seed, several times its scatter: a bias of the nonlinear rig against its
+    linearisation, which a standard deviation (random error) does not cover (README,
+    "What --by auto still gets wrong"); its sd is checked against the scatter only."""
+    rows = table(capsys)
+    true = sorted(r["freq_hz"] for r in rows if r["kind"] == "bending")[:2]
+    found = {0: [], 1: []}
+    for seed in range(1, 11):
+        rec = record(capsys, tmp_path / f"ol60-{seed}.mcap", seed)
+        auto_kept(capsys, tmp_path, rec, 30)
+        assert main(["modes", str(tmp_path / "auto.json"), "--data", str(rec), "--json"]) == 0
+        modes = [m for m in json.loads(capsys.readouterr().out)["modes"] if m["zeta"]]
+        for k, f in enumerate(true):
+            m = min(modes, key=lambda m: abs(m["freq_hz"] - f))
+            found[k].append((m["freq_hz"], m["freq_std"]))
+    for k, f in enumerate(true):
+        est, sd = np.array(found[k]).T
+        assert np.all(sd > 0)
+        # honest: the reported sd is about the seed-to-seed scatter (measured: 1.0 and 1.6)
+        assert 0.5 <= sd.mean() / est.std(ddof=1) <= 2.5, (k, sd.mean(), est.std(ddof=1))
+        if k == 0:
+            assert np.all(np.abs(est - f) <= 3 * sd), (est, sd)
+        else:  # the bias: every estimate below the table, by more than the scatter
+            assert np.all(est < f) and f - est.mean() > 2 * est.std(ddof=1), (est, f)

@@ -47,8 +47,9 @@ def true_freq_damping(f, z, dt):
 
 
 def coverage(seeds):
-    """Share of (seed, bending mode) cases whose true f (and zeta) lie within 3 sd."""
-    hits_f, hits_z = [], []
+    """Share of (seed, bending mode) cases whose true f (and zeta) lie within 3 sd, and the
+    normalised errors ``(estimate - truth) / sd`` of both."""
+    hits_f, hits_z, norm_f, norm_z = [], [], [], []
     for seed in seeds:
         p = modal_plant(BENDING, reals=[-20.0], r=1, m=3, rate=100.0, seed=seed)
         u = random_input(6000, 1, seed=seed + 100)
@@ -64,20 +65,40 @@ def coverage(seeds):
             ft, zt = true_freq_damping(f, z, p.dt)
             hits_f.append(abs(mode.freq_hz - ft) <= 3 * s.freq_std)
             hits_z.append(abs(mode.zeta - zt) <= 3 * s.zeta_std)
-    return float(np.mean(hits_f)), float(np.mean(hits_z))
+            norm_f.append((mode.freq_hz - ft) / s.freq_std)
+            norm_z.append((mode.zeta - zt) / s.zeta_std)
+    return float(np.mean(hits_f)), float(np.mean(hits_z)), np.array(norm_f), np.array(norm_z)
+
+
+def honest(norm, n_segments=8):
+    """The standard deviation is neither inflated nor too small: the normalised errors
+    spread like a t distribution with ``S - 1`` degrees of freedom (batch means of ``S``
+    segments): about 2/3 within one sd, RMS about ``sqrt((S - 1) / (S - 3))`` (1.18)."""
+    within_one = float(np.mean(np.abs(norm) <= 1))
+    rms = float(np.sqrt(np.mean(norm ** 2)))
+    target = math.sqrt((n_segments - 1) / (n_segments - 3))
+    return within_one, rms, target
 
 
 def test_true_frequencies_lie_within_three_sigma():
-    f_cov, z_cov = coverage(range(8))  # 24 cases: at most one outside 3 sigma
+    f_cov, z_cov, nf, nz = coverage(range(8))  # 24 cases: at most one outside 3 sigma
     assert f_cov >= 0.95
     assert z_cov >= 0.9
+    for norm in (nf, nz):  # an inflated sd would put nearly every case within one sd
+        within_one, rms, target = honest(norm)
+        assert 0.4 <= within_one <= 0.9 and 0.6 * target <= rms <= 1.6 * target
 
 
 @pytest.mark.slow
 def test_true_frequencies_lie_within_three_sigma_many_seeds():
-    f_cov, z_cov = coverage(range(100, 160))  # 180 cases
+    f_cov, z_cov, nf, nz = coverage(range(100, 160))  # 180 cases
     assert f_cov >= 0.95
     assert z_cov >= 0.9
+    # measured: 67 % (frequency) and 68 % (damping) within one sd, RMS 1.20 and 1.04
+    for norm in (nf, nz):
+        within_one, rms, target = honest(norm)
+        assert 0.55 <= within_one <= 0.8 and 0.75 * target <= rms <= 1.3 * target
+        assert abs(norm.mean()) < 3 * norm.std() / math.sqrt(len(norm))  # no bias
 
 
 def test_segments_spread_shrinks_with_the_noise():
