@@ -253,6 +253,81 @@ def test_one_step_prediction_as_good_as_nfoursid_more_seeds():
         assert np.all(ours >= theirs - 1e-9), (seed, ours, theirs)
 
 
+def plant_with_process_noise(seed, q_scale, n=4000):
+    """An innovation-form plant: process noise ``Q = q_scale I`` and 5 % measurement noise
+    through the steady-state Kalman gain (``scipy.linalg.solve_discrete_are``); the plant,
+    the data and the true gain."""
+    import scipy.linalg
+
+    rng = np.random.default_rng(seed)
+    p = modal_plant([(2.0, 0.05), (7.0, 0.03)], reals=[-5.0], r=1, m=2, rate=50.0, seed=seed)
+    u = random_input(n, 1, seed=seed + 1)
+    r = np.diag((0.05 * p.simulate(u).std(axis=0)) ** 2)
+    pmat = scipy.linalg.solve_discrete_are(p.A.T, p.C.T, q_scale * np.eye(p.order), r)
+    re = p.C @ pmat @ p.C.T + r
+    k = p.A @ pmat @ p.C.T @ np.linalg.inv(re)
+    e = rng.standard_normal((n, 2)) @ np.linalg.cholesky(re).T
+    x, y = np.zeros(p.order), np.zeros((n, 2))
+    for t in range(n):
+        y[t] = p.C @ x + p.D @ u[t] + e[t]
+        x = p.A @ x + p.B @ u[t] + k @ e[t]
+    return p, u, y, k
+
+
+def process_noise_case(seed, q_scale):
+    """One-step fit percent on the second half: flexrig's model and gain, nfoursid's (None
+    when its Kalman filter fails), the true model with the true gain, and flexrig's model
+    with the gain fitted on the second half itself (the best gain for that model)."""
+    p, u, y, k_true = plant_with_process_noise(seed, q_scale)
+    half = len(u) // 2
+    res = ident.fit(u[:half], y[:half], p.dt, 5, preprocess_options=OFF, estimate_x0=True,
+                    innovation=True)
+    ours, _ = validate_model(res.model, u[half:], y[half:], options=OFF, x0="estimate",
+                             horizon=1)
+    try:
+        theirs = fit_percent(y[half:], nfoursid_one_step(u, y, half, 5, 20))
+    except np.linalg.LinAlgError:  # nfoursid's filter: "SVD did not converge"
+        theirs = None
+    best = fit_percent(y[half:], predict(p.ss, k_true, u, y, 1)[half:])
+    m = res.model
+    k_best = innovation_model(m, u[half:], y[half:]).K
+    own = fit_percent(y[half:], predict((m.A, m.B, m.C, m.D), m.K, u, y, 1)[half:])
+    oracle = fit_percent(y[half:], predict((m.A, m.B, m.C, m.D), k_best, u, y, 1)[half:])
+    return ours.fit_percent, theirs, best, own, oracle
+
+
+def test_one_step_with_process_noise_as_good_as_nfoursid():
+    """Noise through K (the case a Kalman gain is for): flexrig's one-step prediction is
+    at least nfoursid's, and within half a point of the true predictor's."""
+    ours, theirs, best, _, _ = process_noise_case(0, 1e-3)
+    assert theirs is not None and np.all(ours >= theirs - 1e-9), (ours, theirs)
+    assert np.all(ours >= best - 0.5), (ours, best)
+
+
+@pytest.mark.slow
+def test_one_step_with_process_noise_many_cases():
+    """Six seeds at two process-noise levels. Measured (fit percent, mean of both outputs):
+    flexrig at or above nfoursid on 8 of the 10 cases nfoursid's filter can run (its
+    filter fails on the other two), 0.08 and 0.22 points below it on one output in two
+    (seeds 3 and 5 at Q = 0.01 I). flexrig's gain is not what limits it: a gain fitted
+    on the validation half itself gains at most 0.07 points; the rest is ORSE's
+    deterministic part (A, B, C estimated for simulation, not for prediction)."""
+    rows = []
+    for seed in range(6):
+        for q_scale in (1e-3, 1e-2):
+            rows.append(process_noise_case(seed, q_scale))
+    compared = [(o, t) for o, t, *_ in rows if t is not None]
+    assert len(compared) >= 8
+    ours = np.array([o for o, _ in compared])
+    theirs = np.array([t for _, t in compared])
+    assert ours.mean() >= theirs.mean()
+    assert np.mean(np.all(ours >= theirs - 1e-9, axis=1)) >= 0.75
+    assert np.all(ours >= theirs - 0.3)
+    for o, _, best, own, oracle in rows:
+        assert np.all(o >= best - 0.5)  # within half a point of the true predictor
+        assert np.all(own >= oracle - 0.1)  # the gain is (nearly) the best for the model
+
+
 def test_gain_of_a_known_innovation_model_and_the_horizons():
     import scipy.linalg
 
