@@ -109,6 +109,9 @@ class Reason:
         One sentence.
     cluster : int or None
         ``--by auto``: index of the mode's physical cluster in the diagram's clusters.
+    from_order : int or None
+        For a mode borrowed from another order of the diagram (:class:`Borrowed`), that
+        order; None for the model's own modes.
     """
 
     label: str
@@ -120,6 +123,7 @@ class Reason:
     mrm_share: float
     why: str
     cluster: int | None = None
+    from_order: int | None = None
 
     def to_json(self) -> dict[str, Any]:
         """An entry of ``ident reduce --json`` reasons: :func:`ident.cli_json.reason_json`."""
@@ -357,7 +361,7 @@ def _borrow_rigid(modal: ModalForm, u: np.ndarray, y: np.ndarray, block_rows: in
     extra = Borrowed(label, int(at), ci, complex(mode.lam.real), np.array(other.B[k]),
                      np.array(other.C[:, k]))
     return [(extra, Reason(label, True, None, None, c.count, float(values[j]), share, why,
-                           ci))]
+                           ci, int(at)))]
 
 
 def _res(diagram: StabilizationDiagram) -> float:

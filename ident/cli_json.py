@@ -155,7 +155,8 @@ def reason_json(reason: Any) -> dict[str, Any]:
     return jsonable({"label": reason.label, "kept": reason.kept, "freq_hz": reason.freq_hz,
                      "zeta": reason.zeta, "stable_orders": reason.stable_orders,
                      "mrm": reason.mrm, "mrm_share": reason.mrm_share, "why": reason.why,
-                     "cluster": getattr(reason, "cluster", None)})
+                     "cluster": getattr(reason, "cluster", None),
+                     "from_order": getattr(reason, "from_order", None)})
 
 
 def reduce_json(red: Any) -> dict[str, Any]:

@@ -319,6 +319,9 @@ def reduce_model(
         "parent_order": model.n, "kept": list(keep), "update": update, "stabilized": stabilize,
         "order": final.n, "ranking": by, "estimate_x0": x0 == "estimate",
     })
+    borrowed = {r.label: r.from_order for r in reasons if getattr(r, "from_order", None)}
+    if borrowed:
+        source["borrowed"] = borrowed
     reduced_model = model_from_modal(volts, model.inputs, model.outputs, source)
     reduced_model = _innovation_of(reduced_model, u, prep.volts)
     return Reduction(list(keep), final.n, update, rows, reduced_model, volts, prep.y, scales,

@@ -65,6 +65,11 @@ def test_auto_on_a_recorded_data_set_keeps_the_bending_modes(capsys, tmp_path):
     assert rigid["label"] == "21" and obj["kept"][-1] == "21"
     assert "rigid-body pole" in rigid["why"] and "not among the order-20 model's" in rigid["why"]
     assert obj["clusters"][rigid["cluster"]]["real"]
+    assert rigid["from_order"] in obj["clusters"][rigid["cluster"]]["orders"]
+    assert f"taken from the order-{rigid['from_order']} model" in rigid["why"]
+    assert all(r["from_order"] is None for r in obj["reasons"] if r is not rigid)
+    assert ident.load_model(tmp_path / "auto.json").source["borrowed"] == {
+        "21": rigid["from_order"]}
     # the spurious poles of the nonlinear data are each dropped with a reason
     dropped = [r for r in obj["reasons"] if not r["kept"]]
     assert len(dropped) >= 6
