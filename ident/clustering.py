@@ -67,11 +67,18 @@ import numpy as np
 
 from .errors import OrderError
 
-#: bounds of the data-derived linkage cut-off distance
+# The fixed constants below stay fixed; why (measured on the simulated rig's recordings,
+# README "What --by auto still gets wrong"):
+#: bounds of the data-derived linkage cut-off distance: the upper is the largest distance
+#: at which two poles are called the same (``ident.uncertainty.MATCH_DISTANCE``); the
+#: lower keeps the spread rules from rejecting well-identified modes on clean data,
+#: whose nearest-neighbour distances are tiny
 CUT_BOUNDS = (0.01, 0.1)
 #: real poles decaying more slowly than ``RESOLUTION_CYCLES / T`` Hz are not told apart
+#: (a decay of a few cycles per record cannot be told from an integrator's)
 RESOLUTION_CYCLES = 6.0
 #: a physical cluster spans at least this share of the best-supported cluster's orders
+#: (a rig's cluster supports form a continuum: no split of them separates noise clusters)
 SUPPORT_SHARE = 0.3
 #: damping is estimated about ten times less precisely than frequency: its spread limit
 DAMPING_SPREAD = 10.0
