@@ -149,7 +149,9 @@ class Reduction:
     Attributes
     ----------
     kept : list of str
-        Labels of the kept modes (the original model's labels).
+        Labels of the kept modes (the original model's labels; with ``by="auto"``, a
+        mode borrowed from another order of the diagram gets the next label after
+        them, see :mod:`ident.auto`).
     order : int
     update : str
         ``"B"``, ``"C"`` or ``"none"``.
@@ -165,7 +167,8 @@ class Reduction:
     scales : ndarray, shape (m,)
         The scale factors (divide ``y`` and the rows' ``y_hat`` by them for volts).
     reasons : list of Reason
-        Why each mode of the original model was kept or dropped.
+        Why each mode of the original model was kept or dropped (then the borrowed
+        modes', whose ``from_order`` says where they come from).
     diagram : StabilizationDiagram or None
         The stabilisation diagram ``by="auto"`` used.
     """
@@ -298,6 +301,8 @@ def reduce_model(
                              delta_mean=rows[0][2].delta_mean)
         keep, reasons, diagram = chosen.kept, chosen.reasons, chosen.diagram
         scaled = with_borrowed(scaled, chosen.borrowed)
+        if stabilize and chosen.borrowed:
+            scaled = stabilize_modal(scaled)
     else:
         if by not in ("mrm", "msv"):
             raise ValueError(f"rank by one of {', '.join(RANKINGS)}, got {by!r}")
