@@ -149,7 +149,9 @@ class Reduction:
     Attributes
     ----------
     kept : list of str
-        Labels of the kept modes (the original model's labels).
+        Labels of the kept modes (the original model's labels; with ``by="auto"``, a
+        mode borrowed from another order of the diagram gets the next label after
+        them, see :mod:`ident.auto`).
     order : int
     update : str
         ``"B"``, ``"C"`` or ``"none"``.
@@ -165,7 +167,8 @@ class Reduction:
     scales : ndarray, shape (m,)
         The scale factors (divide ``y`` and the rows' ``y_hat`` by them for volts).
     reasons : list of Reason
-        Why each mode of the original model was kept or dropped.
+        Why each mode of the original model was kept or dropped (then the borrowed
+        modes', whose ``from_order`` says where they come from).
     diagram : StabilizationDiagram or None
         The stabilisation diagram ``by="auto"`` used.
     """
@@ -297,6 +300,9 @@ def reduce_model(
         chosen = auto_select(original, values, u, prep.y, q, options=auto,
                              delta_mean=rows[0][2].delta_mean)
         keep, reasons, diagram = chosen.kept, chosen.reasons, chosen.diagram
+        scaled = with_borrowed(scaled, chosen.borrowed)
+        if stabilize and chosen.borrowed:
+            scaled = stabilize_modal(scaled)
     else:
         if by not in ("mrm", "msv"):
             raise ValueError(f"rank by one of {', '.join(RANKINGS)}, got {by!r}")
@@ -318,10 +324,30 @@ def reduce_model(
         "parent_order": model.n, "kept": list(keep), "update": update, "stabilized": stabilize,
         "order": final.n, "ranking": by, "estimate_x0": x0 == "estimate",
     })
+    borrowed = {r.label: r.from_order for r in reasons if getattr(r, "from_order", None)}
+    if borrowed:
+        source["borrowed"] = borrowed
     reduced_model = model_from_modal(volts, model.inputs, model.outputs, source)
     reduced_model = _innovation_of(reduced_model, u, prep.volts)
     return Reduction(list(keep), final.n, update, rows, reduced_model, volts, prep.y, scales,
                      reasons, diagram)
+
+
+def with_borrowed(modal: ModalForm, borrowed: Sequence[Any]) -> ModalForm:
+    """``modal`` with the modes ``--by auto`` took from another order of its diagram
+    appended (:class:`ident.auto.Borrowed`; a real pole each)."""
+    from .modal import Mode
+
+    if not borrowed:
+        return modal
+    lam, b, c, modes = list(modal.lam), list(modal.B), list(modal.C.T), list(modal.modes)
+    for extra in borrowed:
+        modes.append(Mode(extra.label, (len(lam),), complex(extra.lam.real), None, None))
+        lam.append(complex(extra.lam.real))
+        b.append(np.asarray(extra.b, dtype=complex))
+        c.append(np.asarray(extra.c, dtype=complex))
+    return dataclasses.replace(modal, lam=np.array(lam), B=np.array(b), C=np.array(c).T,
+                               modes=tuple(modes))
 
 
 def _innovation_of(model: Model, u: np.ndarray, y: np.ndarray) -> Model:

@@ -56,25 +56,25 @@ def check_against_the_table(modes, rows, rigid: bool):
 def test_auto_on_a_recorded_data_set_keeps_the_bending_modes(capsys, tmp_path):
     """The paper's data set 1 (10 s, nonlinear rig): a fast check of the picking."""
     modes, obj = auto_kept(capsys, tmp_path, RECORDINGS / "set1-open-loop-1.5V.mcap", 20)
-    check_against_the_table(modes, table(capsys), rigid=False)
-    assert all(r["why"].startswith("kept: stable at") for r in obj["reasons"] if r["kept"])
+    check_against_the_table(modes, table(capsys), rigid=True)
+    kept = [r for r in obj["reasons"] if r["kept"]]
+    assert sum(r["why"].startswith("kept: stable at") for r in kept) == 2
+    # the order-20 model has no slow real pole (a heavily damped 0.19 Hz pair instead):
+    # the rigid-body pole is borrowed from another order of the same diagram, and says so
+    (rigid,) = [r for r in kept if r["freq_hz"] is None]
+    assert rigid["label"] == "21" and obj["kept"][-1] == "21"
+    assert "rigid-body pole" in rigid["why"] and "not among the order-20 model's" in rigid["why"]
+    assert obj["clusters"][rigid["cluster"]]["real"]
+    assert rigid["from_order"] in obj["clusters"][rigid["cluster"]]["orders"]
+    assert f"taken from the order-{rigid['from_order']} model" in rigid["why"]
+    assert all(r["from_order"] is None for r in obj["reasons"] if r is not rigid)
+    assert ident.load_model(tmp_path / "auto.json").source["borrowed"] == {
+        "21": rigid["from_order"]}
     # the spurious poles of the nonlinear data are each dropped with a reason
     dropped = [r for r in obj["reasons"] if not r["kept"]]
     assert len(dropped) >= 6
     assert all("not in a physical cluster" in r["why"] or "MRM" in r["why"]
                or "another mode" in r["why"] for r in dropped)
-
-
-#: seeds of the 60 s recording on which the target is not met yet, and what goes wrong
-#: (README, "What --by auto still gets wrong"); strict, so a fix shows up as XPASS
-MISSED = {
-    2: "keeps a 17.4 Hz pair with zeta 0.53 (the tachometer filter's response to the "
-       "backlash) and a 1.2 Hz pair just above the MRM share",
-    3: "keeps a 17.0 Hz pair with zeta 0.52 (the same artefact); the order-30 model has "
-       "no real rigid-body pole (it and the motor pole form a 0.15 Hz pair, zeta 0.91)",
-    5: "the order-30 model has no real rigid-body pole (it and the motor pole form a "
-       "0.16 Hz pair, zeta 0.88)",
-}
 
 
 def record(capsys, out, seed, config=None):
@@ -91,11 +91,14 @@ def record(capsys, out, seed, config=None):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [
-    pytest.param(s, marks=pytest.mark.xfail(strict=True, reason=MISSED[s])) if s in MISSED
-    else s for s in range(1, 7)])
+@pytest.mark.parametrize("seed", range(1, 11))
 def test_auto_on_a_minute_of_the_simulated_rig(capsys, tmp_path, seed):
-    """The issue's target: 60 s open loop at the defaults, an order-30 fit, --by auto."""
+    """The issue's target: 60 s open loop at the defaults, an order-30 fit, --by auto.
+
+    Seeds 2 and 3 used to keep a drifting 17 Hz artefact (and seed 2 a 1.2 Hz pair)
+    under a linkage cut inflated by the lower tail of the distances; seeds 3, 5, 9 and
+    10 have no slow real pole in the order-30 model, and the rigid-body pole is
+    borrowed from the diagram (README, "What --by auto still gets wrong")."""
     rec = record(capsys, tmp_path / f"ol60-{seed}.mcap", seed)
     modes, obj = auto_kept(capsys, tmp_path, rec, 30)
     check_against_the_table(modes, table(capsys), rigid=True)
@@ -126,13 +129,48 @@ def test_the_damped_17_hz_pair_needs_backlash_and_the_tachometer_filter(capsys, 
 
 
 @pytest.mark.slow
-def test_the_damped_17_hz_pair_is_held_together_by_the_loose_data_derived_cut(capsys,
-                                                                             tmp_path):
-    """On seed 2 the data-derived linkage cut is about 0.044 and the pair's members,
-    drifting with the order, form one cluster; at a cut of 0.02 (what seeds 5 and 6
-    derive) they split and the target is met (the README's workaround)."""
+def test_the_damped_17_hz_pair_is_held_together_by_a_loose_cut(capsys, tmp_path):
+    """On seed 2 the robust data-derived linkage cut is below 0.02 and the target is met;
+    at 0.044 (what the plain ``mean + 2 std`` of the log distances gave, its standard
+    deviation inflated by their lower tail) the 17 Hz pair's members, drifting with the
+    order, form one cluster and the pair is kept again."""
     rec = record(capsys, tmp_path / "ol60.mcap", 2)
-    modes, obj = auto_kept(capsys, tmp_path, rec, 30,
-                           reduce_args=("--cluster-distance", "0.02"))
+    modes, obj = auto_kept(capsys, tmp_path, rec, 30)
     check_against_the_table(modes, table(capsys), rigid=True)
     assert obj["order"] == 5
+    loose, _ = auto_kept(capsys, tmp_path, rec, 30, reduce_args=("--cluster-distance", "0.044"))
+    damped = [m for m in loose if m.is_pair and m.zeta > 0.3]
+    assert [round(m.freq_hz) for m in damped] == [17], [(m.freq_hz, m.zeta) for m in loose]
+
+
+@pytest.mark.slow
+def test_the_spread_of_the_rigs_bending_modes(capsys, tmp_path):
+    """The segment spread of the modes ``--by auto`` keeps (``ident modes --json``) on ten
+    seeds of the 60 s recording, against ``rig sim modes`` and against the scatter of
+    the estimates from seed to seed.
+
+    The first bending mode's table frequency lies within 3 sd in every case. The
+    second's estimate sits about 0.17 % (0.04 Hz) below the linearised table on every
+    seed, several times its scatter: a bias of the nonlinear rig against its
+    linearisation, which a standard deviation (random error) does not cover (README,
+    "What --by auto still gets wrong"); its sd is checked against the scatter only."""
+    rows = table(capsys)
+    true = sorted(r["freq_hz"] for r in rows if r["kind"] == "bending")[:2]
+    found = {0: [], 1: []}
+    for seed in range(1, 11):
+        rec = record(capsys, tmp_path / f"ol60-{seed}.mcap", seed)
+        auto_kept(capsys, tmp_path, rec, 30)
+        assert main(["modes", str(tmp_path / "auto.json"), "--data", str(rec), "--json"]) == 0
+        modes = [m for m in json.loads(capsys.readouterr().out)["modes"] if m["zeta"]]
+        for k, f in enumerate(true):
+            m = min(modes, key=lambda m: abs(m["freq_hz"] - f))
+            found[k].append((m["freq_hz"], m["freq_std"]))
+    for k, f in enumerate(true):
+        est, sd = np.array(found[k]).T
+        assert np.all(sd > 0)
+        # honest: the reported sd is about the seed-to-seed scatter (measured: 1.0 and 1.6)
+        assert 0.5 <= sd.mean() / est.std(ddof=1) <= 2.5, (k, sd.mean(), est.std(ddof=1))
+        if k == 0:
+            assert np.all(np.abs(est - f) <= 3 * sd), (est, sd)
+        else:  # the bias: every estimate below the table, by more than the scatter
+            assert np.all(est < f) and f - est.mean() > 2 * est.std(ddof=1), (est, f)
