@@ -167,23 +167,41 @@ def as_signals(u: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             raise DataError(f"{name} {ch + 1} reaches {peak[ch]:.3g}; values beyond "
                             f"{MAX_MAGNITUDE:g} overflow the products ORSE forms, so rescale "
                             "the data")
-    flat = highs["input"] == lows["input"]
+    flat = _flat(lows["input"], highs["input"])
     if flat.any():
         ch = int(np.argmax(flat))
         raise DataError(
-            f"input {ch + 1} is constant ({u[0, ch]:g}) over the data; ORSE needs a varying "
-            "(persistently exciting) input"
+            f"input {ch + 1} is constant ({_constant(lows['input'][ch], highs['input'][ch])}) "
+            "over the data; ORSE needs a varying (persistently exciting) input"
         )
     if np.all((lows["output"] == 0) & (highs["output"] == 0)):
         raise DataError("every output is zero over the data")
-    flat = highs["output"] == lows["output"]
+    flat = _flat(lows["output"], highs["output"])
     if flat.any():
         ch = int(np.argmax(flat))
         raise DataError(
-            f"output {ch + 1} is constant ({y[0, ch]:g}) over the data, so it holds no "
-            "response to identify; leave it out of the outputs"
+            f"output {ch + 1} is constant ({_constant(lows['output'][ch], highs['output'][ch])})"
+            " over the data, so it holds no response to identify; leave it out of the outputs"
         )
     return u, y
+
+
+#: a channel whose range is at most this share of its magnitude is constant: what varies is
+#: below any converter's resolution (16 bits resolve 1.5e-5 of full scale) and, once the
+#: mean is removed, what is left is the rounding of the products ORSE forms
+FLAT_SHARE = 1e-9
+
+
+def _flat(low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Channels whose range ``high - low`` is zero or at most :data:`FLAT_SHARE` of their peak."""
+    peak = np.maximum(np.abs(low), np.abs(high))
+    return (high - low) <= FLAT_SHARE * peak
+
+
+def _constant(low: float, high: float) -> str:
+    if low == high:
+        return f"{low:g}"
+    return f"{low:.12g} to {high:.12g}, a range of {high - low:.2g}"
 
 
 def check_order(order: int, block_rows: int, n_samples: int, n_inputs: int) -> None:

@@ -126,6 +126,29 @@ def test_a_constant_output_is_refused_like_a_constant_input():
         fit(u, y, 0.01, 2)
 
 
+@pytest.mark.parametrize("which", ["input", "output"])
+def test_an_almost_constant_channel_is_refused_as_constant(which):
+    # 1 +- 1e-12: a range far below any converter's resolution is no signal
+    u, y = _plant(300)
+    rng = np.random.default_rng(3)
+    wobble = 1.0 + 1e-12 * rng.standard_normal(len(u))
+    if which == "input":
+        u = wobble
+    else:
+        y[:, 0] = wobble
+    with pytest.raises(DataError, match=rf"{which} 1 is constant \(0\.99.* a range of "):
+        fit(u, y, 0.01, 2)
+
+
+def test_a_small_signal_on_a_large_offset_is_not_constant():
+    # a strain of a few microvolts on a 2.5 V bridge offset is a signal
+    u, y = _plant(300)
+    y[:, 1] = 2.5 + 1e-6 * y[:, 1] / np.abs(y[:, 1]).max()
+    opts = PreprocessOptions(lowpass=False, bias=False, zero_initial=False)
+    result = fit(u, y, 0.01, 2, preprocess_options=opts)
+    assert result.model.n == 2
+
+
 def test_huge_values_are_refused_without_a_python_warning(tmp_path, capsys):
     u, y = _plant(300)
     path = tmp_path / "big.csv"
