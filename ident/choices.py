@@ -20,13 +20,24 @@ STRAINS = ("base_strain_v", "mid_strain_v")
 TRACKING = ("integral", "feedforward")
 
 
-#: the default weights of ``ident design`` (and of ``rig reproduce``'s control section), per V^2
-DEFAULT_Q_ANGLE, DEFAULT_Q_STRAIN, DEFAULT_R_EFFORT, DEFAULT_Q_INTEGRAL = 100.0, 100.0, 1.0, 3000.0
+#: the default weights of ``ident design`` (and of ``rig reproduce``'s control section), per V^2.
+#: Chosen by measurement on the simulated rig (docs/controller-file.md, "The defaults"): a
+#: stiff angle with a leaky integral (below) brings the hub in without overshoot, so it is not
+#: left stuck by the gear's friction beyond the target and then pushed through it
+DEFAULT_Q_ANGLE, DEFAULT_Q_STRAIN, DEFAULT_R_EFFORT, DEFAULT_Q_INTEGRAL = 700.0, 35.0, 1.0, 2000.0
 #: the estimator's default noise (V): the potentiometer trusted most, the others less
 DEFAULT_PROCESS_NOISE, DEFAULT_ANGLE_NOISE, DEFAULT_OTHER_NOISE = 1.0, 0.005, 0.05
+#: the estimator's default white disturbance on every state of the model (standard deviation,
+#: V: each scaled to move the outputs by this much): model uncertainty, so that the estimate of
+#: a mode the command hardly drives (an identified model's spurious, lightly damped pairs)
+#: follows the measurements
+DEFAULT_STATE_NOISE = 0.0005
 #: the corner of the command's first-order roll-off, Hz (None: no roll-off)
 DEFAULT_ROLLOFF_HZ: float | None = 4.0
-#: the time constant of the integral's leak, s (None: a pure integrator)
-DEFAULT_INTEGRAL_LEAK_S: float | None = None
+#: the time constant of the integral's leak, s (None: a pure integrator). A pure integrator
+#: hunts through the gear's Coulomb friction and backlash: with the hub stuck a little off
+#: the reference it ramps the command until the friction breaks away and the arm is jerked;
+#: the leak's integral settles at a finite value instead, so the command stops moving
+DEFAULT_INTEGRAL_LEAK_S: float | None = 1.0
 
 

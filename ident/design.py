@@ -8,8 +8,9 @@ solved by python-control (no Riccati solver of our own):
   weights: hub angle, motor speed, strains) plus ``q_integral`` on the integral of the
   hub-angle error when tracking is ``integral``, and ``r_effort`` on the command;
 * the estimator, ``control.dlqe``: a Kalman filter for process noise entering with
-  the command (``process_noise`` volts, standard deviation) and measurement noise on
-  the outputs it reads (``estimator_noise`` volts each).
+  the command (``process_noise`` volts, standard deviation), a small white disturbance
+  on every state (``state_noise``, scaled to volts at the outputs: model uncertainty) and
+  measurement noise on the outputs it reads (``estimator_noise`` volts each).
 
 The estimator runs in "current" form (the command of tick k uses the measurement of
 tick k, which the loop reads before it writes): ``x_c = x_p + M (y - C x_p)`` with
@@ -68,6 +69,7 @@ from .choices import (  # noqa: E402 - the command line's defaults, importable w
     DEFAULT_Q_STRAIN,
     DEFAULT_R_EFFORT,
     DEFAULT_ROLLOFF_HZ,
+    DEFAULT_STATE_NOISE,
     STRAINS,
     TRACKING,
 )
@@ -80,6 +82,7 @@ def default_weights(outputs: Sequence[str], angle_output: str = ANGLE) -> Design
     return DesignWeights(q_outputs={k: v for k, v in q.items() if k in outputs},
                          r_effort=DEFAULT_R_EFFORT, q_integral=DEFAULT_Q_INTEGRAL,
                          process_noise=DEFAULT_PROCESS_NOISE,
+                         state_noise=DEFAULT_STATE_NOISE,
                          estimator_noise={s: DEFAULT_ANGLE_NOISE if s == angle_output
                                           else DEFAULT_OTHER_NOISE for s in outputs})
 
@@ -107,6 +110,12 @@ class DesignWeights:
     estimator_noise : float or mapping
         Standard deviation (V) of the measurement noise of each output the estimator
         reads (one number for all, or output name -> number).
+    state_noise : float
+        Standard deviation (V) of a white disturbance on every state the outputs read, each
+        scaled to move the outputs by this much (:func:`state_noise_input`; 0: none).
+        Model uncertainty: without it the estimate of a mode the command hardly drives (an
+        identified model's spurious, lightly damped pairs) runs on the model alone and
+        rings in the compensator.
     """
 
     q_outputs: Mapping[str, float] = field(default_factory=dict)
@@ -114,11 +123,13 @@ class DesignWeights:
     q_integral: float = 10.0
     process_noise: float = 1.0
     estimator_noise: float | Mapping[str, float] = 0.01
+    state_noise: float = 0.0
 
     def to_json(self) -> dict[str, Any]:
         noise = self.estimator_noise
         return {"q_outputs": dict(self.q_outputs), "r_effort": self.r_effort,
                 "q_integral": self.q_integral, "process_noise": self.process_noise,
+                "state_noise": self.state_noise,
                 "estimator_noise": dict(noise) if isinstance(noise, Mapping) else noise}
 
 
@@ -256,6 +267,7 @@ def design_lqg(model: Model, weights: DesignWeights | None = None, *,
     r_eff = _positive("r_effort", weights.r_effort, zero_ok=False)
     q_int = _positive("q_integral", weights.q_integral)
     w_proc = _positive("process_noise", weights.process_noise, zero_ok=False)
+    w_state = _positive("state_noise", weights.state_noise)
     noise = weights.estimator_noise
     noise_of = {s: _positive("estimator_noise", noise[s] if isinstance(noise, Mapping)
                              and s in noise else (noise if not isinstance(noise, Mapping)
@@ -328,10 +340,16 @@ def design_lqg(model: Model, weights: DesignWeights | None = None, *,
     k = np.asarray(k, dtype=float).reshape(1, -1)
     kx, kw, ki = k[:, :n], k[:, n:n + nw], k[:, n + nw:]
 
-    qn = np.array([[w_proc ** 2]])
+    # the disturbances the estimator expects: w_proc with the command and, when asked, one
+    # on every state the outputs read, scaled so that it moves them by w_state volts:
+    # G = [B, diag(1 / |C_i|)] (C_i: state i's column of the outputs read), Qn = diag(w_proc^2,
+    # w_state^2 I). The scaling keeps the choice independent of each state's unit.
+    g_noise, qn = b, np.array([[w_proc ** 2]])
+    if w_state > 0:
+        g_noise, qn = state_noise_input(b, c_used, w_proc, w_state)
     rn = np.diag([noise_of[s] ** 2 for s in used])
     try:
-        l_gain, p_cov, est_poles = control.dlqe(a, b, c_used, qn, rn)
+        l_gain, p_cov, est_poles = control.dlqe(a, g_noise, c_used, qn, rn)
     except Exception as exc:
         raise DesignError(f"the estimator cannot be designed ({_reason(exc)}): is every "
                           f"unstable mode seen by the outputs {', '.join(used)}?",
@@ -388,6 +406,25 @@ def design_lqg(model: Model, weights: DesignWeights | None = None, *,
         exc.design = design  # the CLI prints its poles beside the refusal
         raise exc
     return design
+
+
+def state_noise_input(b: np.ndarray, c_used: np.ndarray, process_noise: float,
+                      state_noise: float) -> tuple[np.ndarray, np.ndarray]:
+    """The estimator's disturbance input ``G`` and covariance ``Qn`` (for ``control.dlqe``).
+
+    ``G = [B, diag(1 / |C_i|)]`` and ``Qn = diag(process_noise^2, state_noise^2, ...)``: the
+    disturbance with the command plus one on every state ``i`` whose column ``C_i`` of the
+    outputs read is not zero, scaled so that alone it moves those outputs by ``state_noise``
+    volts (RMS over the outputs' norm). Rescaling a state (another unit) rescales its column
+    of ``G`` alike, so the estimator does not depend on the states' units.
+    """
+    n = b.shape[0]
+    col = np.linalg.norm(c_used, axis=0)
+    seen = np.flatnonzero(col > 1e-12 * max(float(col.max(initial=0.0)), 1e-300))
+    g_state = np.zeros((n, seen.size))
+    g_state[seen, np.arange(seen.size)] = 1.0 / col[seen]
+    return (np.hstack([b, g_state]),
+            np.diag([process_noise ** 2] + [state_noise ** 2] * seen.size))
 
 
 def closed_loop_poles(a: np.ndarray, b: np.ndarray, c_used: np.ndarray, ac: np.ndarray,

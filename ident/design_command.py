@@ -17,7 +17,8 @@ from typing import TYPE_CHECKING
 
 from .choices import (ANGLE, DEFAULT_ANGLE_NOISE, DEFAULT_OTHER_NOISE, DEFAULT_PROCESS_NOISE,
                       DEFAULT_Q_ANGLE, DEFAULT_Q_INTEGRAL, DEFAULT_Q_STRAIN, DEFAULT_R_EFFORT,
-                      DEFAULT_INTEGRAL_LEAK_S, DEFAULT_ROLLOFF_HZ, STRAINS, TRACKING)
+                      DEFAULT_INTEGRAL_LEAK_S, DEFAULT_ROLLOFF_HZ, DEFAULT_STATE_NOISE, STRAINS,
+                      TRACKING)
 from .errors import IdentError
 
 if TYPE_CHECKING:  # the design itself imports numpy and python-control: when a command runs
@@ -53,7 +54,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     g.add_argument("--integral-leak", type=float, default=DEFAULT_INTEGRAL_LEAK_S, metavar="S",
                    help=f"time constant of a leak on the integral, s (default "
                         f"{DEFAULT_INTEGRAL_LEAK_S or 0:g}; 0: a pure integrator): keeps the "
-                        f"integral from hunting through the gear's friction and backlash")
+                        f"integral from hunting through the gear's friction and backlash "
+                        f"(with the hub stuck off the reference the leaky integral settles "
+                        f"instead of ramping the command until the friction breaks away)")
     g.add_argument("--rolloff", type=float, default=DEFAULT_ROLLOFF_HZ, metavar="HZ",
                    help=f"corner of the command's first-order roll-off, Hz (default "
                         f"{DEFAULT_ROLLOFF_HZ:g}; 0: none): keeps the controller off the "
@@ -62,6 +65,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
     g.add_argument("--process-noise", type=float, default=DEFAULT_PROCESS_NOISE,
                    help=f"disturbance entering with the command, V (default "
                         f"{DEFAULT_PROCESS_NOISE:g})")
+    g.add_argument("--state-noise", type=float, default=DEFAULT_STATE_NOISE,
+                   help=f"white disturbance on every state of the model, V at the outputs "
+                        f"(default {DEFAULT_STATE_NOISE:g}; 0: none): model uncertainty, so "
+                        f"the estimate of a mode the command hardly drives follows the "
+                        f"measurements")
     g.add_argument("--estimator-noise", default=None, metavar="V|NAME=V,...",
                    help=f"measurement noise, V: one number for every output, or per output "
                         f"(default {ANGLE}={DEFAULT_NOISE[ANGLE]:g}, others {OTHER_NOISE:g})")
@@ -145,7 +153,7 @@ def cmd_design(args: argparse.Namespace) -> int:
                if args.outputs else None)
     used = tuple(outputs) if outputs else model.outputs
     weights = DesignWeights(q_outputs=q, r_effort=args.r_effort, q_integral=args.q_integral,
-                            process_noise=args.process_noise,
+                            process_noise=args.process_noise, state_noise=args.state_noise,
                             estimator_noise=_noise(args.estimator_noise, used))
     from .design import design_lqg
 
@@ -187,6 +195,7 @@ def cmd_design(args: argparse.Namespace) -> int:
 #: library parameter -> the flag that sets it
 FLAGS = {"r_effort": "--r-effort", "q_integral": "--q-integral",
          "process_noise": "--process-noise", "estimator_noise": "--estimator-noise",
+         "state_noise": "--state-noise",
          "outputs": "--outputs", "tracking": "--tracking", "measure_s": "--measure",
          "rolloff_hz": "--rolloff", "integral_leak_s": "--integral-leak",
          "weights": "--q-angle/--q-speed/--q-strain"}

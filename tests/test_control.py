@@ -3,6 +3,7 @@ judging, and ``ident design`` / ``rig run controller`` end to end."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -67,9 +68,16 @@ def test_closed_loop_poles_are_where_the_design_says(tracking, plant, rolloff):
         ba = np.vstack([ba, [[0.0]]])
     reg = np.linalg.eigvals(aa - ba @ design.K)
     w = design.weights
-    qn = np.array([[w.process_noise ** 2]])
+    # the estimator's disturbances: with the command (process_noise) and on every state the
+    # outputs see (state_noise, on by default), each scaled to move the outputs by that much
+    assert w.state_noise > 0
+    seen = [i for i in range(n) if np.linalg.norm(model.C[:, i]) > 0]
+    g = np.zeros((n, len(seen)))
+    for j, i in enumerate(seen):
+        g[i, j] = 1.0 / np.linalg.norm(model.C[:, i])
+    qn = np.diag([w.process_noise ** 2] + [w.state_noise ** 2] * len(seen))
     rn = np.diag([w.estimator_noise[s] ** 2 for s in model.outputs])
-    l_gain, _, est = control.dlqe(a, b, model.C, qn, rn)
+    l_gain, _, est = control.dlqe(a, np.hstack([b, g]), model.C, qn, rn)
     np.testing.assert_allclose(ctrl.estimator_L, l_gain, rtol=1e-6, atol=1e-9)
     want = np.sort_complex(np.concatenate([reg, est]))
     assert got.size == want.size == design.closed_loop_poles.size
@@ -77,6 +85,23 @@ def test_closed_loop_poles_are_where_the_design_says(tracking, plant, rolloff):
     for z in want:  # every predicted pole is a pole of the interconnection
         assert np.min(np.abs(got - z)) < 1e-5
     assert np.all(np.abs(got) < 1)
+
+
+def test_without_state_noise_the_estimator_is_dlqe_with_the_command_noise_alone():
+    model = small_plant()
+    weights = dataclasses.replace(default_weights(model.outputs), state_noise=0.0)
+    design = design_lqg(model, weights)
+    rn = np.diag([weights.estimator_noise[s] ** 2 for s in model.outputs])
+    l_gain, _, est = control.dlqe(model.A, model.B, model.C,
+                                  np.array([[weights.process_noise ** 2]]), rn)
+    np.testing.assert_allclose(design.L, l_gain, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(np.sort(np.abs(design.estimator_poles)), np.sort(np.abs(est)))
+    # and the default's disturbance on every state makes a different (faster) estimator
+    default = design_lqg(model, default_weights(model.outputs))
+    assert not np.allclose(default.L, l_gain)
+    with pytest.raises(DesignError, match="state_noise") as info:
+        design_lqg(model, dataclasses.replace(weights, state_noise=-1.0))
+    assert info.value.parameter == "state_noise"
 
 
 @pytest.mark.parametrize("tracking", ["integral", "feedforward"])
@@ -289,7 +314,9 @@ def _run_plant(model: ident.Model, ctrl: ControllerFile, reference: float, n: in
 
 def test_anti_windup_keeps_the_integrator_and_the_overshoot_small_under_the_limit():
     model = small_plant()
-    design = design_lqg(model, DesignWeights(q_outputs={"hub_angle_v": 50.0}, q_integral=200.0))
+    # a pure integrator (the default's leak bounds the integral by itself)
+    design = design_lqg(model, DesignWeights(q_outputs={"hub_angle_v": 50.0}, q_integral=200.0),
+                        integral_leak_s=None)
     ctrl = controller_file(design, measure_s=0.0, offsets={})
     data = ctrl.to_dict()
     data["E"] = [[float(v)] for v in ctrl.E[:-1, 0]] + [[0.0]]  # the integrator unprotected
@@ -304,6 +331,75 @@ def test_anti_windup_keeps_the_integrator_and_the_overshoot_small_under_the_limi
     overshoot_aw, overshoot_no = y_aw.max() - 4.0, y_no.max() - 4.0
     assert overshoot_aw < 0.5 * overshoot_no
     assert y_aw[-1] == pytest.approx(4.0, abs=0.02)
+
+
+def _run_on_the_nonlinear_sim(leak: float | None, seconds: float = 9.0) -> tuple[np.ndarray,
+                                                                                np.ndarray]:
+    """The default design (with ``integral_leak_s = leak``) from the simulator's linear model,
+    run through the compensator against the simulator's physics with its gear backlash and
+    Coulomb friction (noise off): the applied commands and hub angles, per tick."""
+    from sim_backend.params import SimParams
+    from sim_backend.physics import RigPhysics
+
+    model = sim_linear_model()
+    design = design_lqg(model, default_weights(model.outputs), integral_leak_s=leak)
+    ctrl = controller_file(design, measure_s=0.0, offsets={s: 0.0 for s in model.outputs})
+    comp = Compensator(ctrl, ReferenceSpec("step", 1.0), 300.0)
+    params = SimParams.from_config(load_config("sim")).with_(noise=False, quantization=False)
+    assert params.backlash and params.coulomb
+    physics = RigPhysics(params, 1.0 / 300.0)
+    commands, angles = [], []
+    for k in range(int(seconds * 300)):
+        y = physics.sensor_list()
+        u, _ = comp.command_sample(k, *y)
+        u = max(-5.0, min(5.0, u))  # the current limit, as the safety layer applies it
+        comp.applied(u)
+        physics.advance(u)
+        commands.append(u)
+        angles.append(y[0])
+    return np.array(commands), np.array(angles)
+
+
+def test_the_leaky_integral_stops_hunting_through_friction_and_backlash():
+    """With a pure integrator the hub, stuck by the gear's Coulomb friction a little off the
+    reference, gets its command ramped until the friction breaks away, again and again (the
+    hunting that re-excites the arm); the default leak lets the integral settle, so after
+    settling the command stops moving (docs/controller-file.md)."""
+    assert design_lqg(small_plant()).integral_leak_s == 1.0  # the default has the leak
+    after = slice(3 * 300, 9 * 300)  # from 3 s: both have long reached the reference
+    u_leak, y_leak = _run_on_the_nonlinear_sim(1.0)
+    u_pure, y_pure = _run_on_the_nonlinear_sim(None)
+    assert np.all(np.abs(y_leak[after] - 1.0) < 0.05)  # settled (5 % of the step)
+    assert np.ptp(u_leak[after]) < 0.1  # the command stops moving
+    assert np.ptp(u_pure[after]) > 4 * np.ptp(u_leak[after])  # the pure integrator hunts
+    assert np.ptp(y_pure[after]) > 4 * np.ptp(y_leak[after])  # and moves the hub
+
+
+def test_the_state_noise_does_not_depend_on_the_states_units():
+    """The estimator's disturbance on every state is scaled to volts at the outputs, so a
+    model with a state in other units (x_1 -> 1000 x_1) gives the same compensator."""
+    model = small_plant()
+    t = np.diag([1000.0, 1.0, 1.0, 1.0])
+    ti = np.linalg.inv(t)
+    scaled = ident.Model(t @ model.A @ ti, t @ model.B, model.C @ ti, model.D, model.dt,
+                         model.inputs, model.outputs)
+    d1 = design_lqg(model, default_weights(model.outputs))
+    d2 = design_lqg(scaled, default_weights(model.outputs))
+    np.testing.assert_allclose(np.sort(np.abs(d1.estimator_poles)),
+                               np.sort(np.abs(d2.estimator_poles)), rtol=1e-7)
+    # (the regulator's 1e-9 weight on every state, which keeps dlqr well posed, is the one
+    # unit-dependent part: it moves the poles by ~1e-7)
+    np.testing.assert_allclose(np.sort_complex(d1.closed_loop_poles),
+                               np.sort_complex(d2.closed_loop_poles), atol=1e-5)
+    c1, c2 = controller_file(d1).to_control(), controller_file(d2).to_control()
+    for z in (np.exp(0.05j), np.exp(0.5j), -1.0):  # the same transfer from [r, y] to u
+        np.testing.assert_allclose(c1(z), c2(z), rtol=1e-4, atol=1e-6)
+    # without the scaling (the same disturbance on x_1 in both units) they would differ
+    from ident.design import state_noise_input
+
+    g, _ = state_noise_input(model.B, model.C, 1.0, 0.1)
+    g2, _ = state_noise_input(scaled.B, scaled.C, 1.0, 0.1)
+    np.testing.assert_allclose(g2, t @ g)
 
 
 def test_the_compensator_measures_its_offsets_and_resets_at_the_start():
