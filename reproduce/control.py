@@ -4,10 +4,14 @@ The paper identifies and reduces the rig's model in order to design controllers,
 warns (section 6) that the 7th-order model kept by MRM "may not be acceptable for
 controller design" when it drops the second vibratory mode. This section runs, on the
 campaign's backend (the simulated rig by default), against the same reference, the
-+-3 V square wave with a 12 s period (``rig run controller``'s default period, 4 s, is
-too short here: under the 5 A limit a 6 V move of the hub takes about 1.5 s and no
-controller's angle is still within 2 % for the last fifth of a 2 s half period, so none
-would count as settled and no residual vibration could be compared):
++-3 V square wave with a 12 s period. ``rig run controller``'s default period, 4 s, is too
+short for the comparison: the simulated rig moves as fast as the paper's (its closed loop
+swings the hub +-35 degrees with a period of about 2 s; P with Kp = 1 rises from 10 to 90 %
+of a 6 V step in 0.55 s), but P with Kp = 1 overshoots by 22 % and settles in 2.8 s, and
+within a 2 s half period an angle must be in its 2 % band by 1.6 s (the judging's last
+fifth) to count as settled; at 4 s P never settles (it is still 0.6 V off at the switch)
+and the LQG, at 1.9 s, does not either, so there is no residual to compare. The judging's
+dwell is not the obstacle: P is not done within 2 s. From 8 s on both settle:
 
 * the paper's P feedback with Kp = 0.7 and Kp = 1;
 * LQG controllers (``ident design`` with its default weights) designed from (a) the
@@ -326,13 +330,23 @@ def _comparison(runs: list[ControlRun]) -> dict[str, Any]:
     s_p, s_f = _summary(p1).get("settling_s"), _summary(full).get("settling_s")
     settle_ok = s_f is not None and (s_p is None or s_f <= s_p + 1e-9)
     met = bool(gain is not None and gain >= TARGET_DB and settle_ok and full.trip is None)
+    # beside it, the same quantity over one window for both (from the latest settling time
+    # of all runs, _common_window): a controller that settles sooner is not charged for the
+    # end of its own move, which its own window holds and the later one's does not
+    common = _db((p1.breakdown or {}).get("common_rms_v"),
+                 (full.breakdown or {}).get("common_rms_v"))
+    start = (full.breakdown or {}).get("common_from_s")
     out.update({"reduction_db": gain, "settling_s": {"p1": s_p, "lqg-full": s_f},
-                "settling_ok": settle_ok, "trip": full.trip, "met": met})
+                "settling_ok": settle_ok, "trip": full.trip, "met": met,
+                "common_window_db": common, "common_from_s": start})
     out["text"] = (f"the full model's LQG reduces the residual base-strain vibration by "
                    f"{_num(gain, ' dB', 1)} against P with Kp = 1 (target >= {TARGET_DB:g} dB), "
                    f"settling in {_num(s_f, ' s')} against {_num(s_p, ' s')}"
                    f"{'' if full.trip is None else ', and tripped the safety layer'}: target "
-                   f"{'met' if met else 'not met'}")
+                   f"{'met' if met else 'not met'} (decided on each run's residual from its own "
+                   f"settling time, as judged; over the common window from "
+                   f"{_num(start, ' s')} after each switch the reduction is "
+                   f"{_num(common, ' dB', 1)})")
     return out
 
 
@@ -453,13 +467,15 @@ def report_lines(section: dict[str, Any]) -> list[str]:
              f"Every controller runs {section['seconds']:g} s on the `{section['backend']}` "
              f"backend against the same reference (square wave, +-3 V, "
              f"{float(section['reference']['period_s']):g} s period: at `rig run controller`'s "
-             f"default 4 s no controller settles on the simulated rig). Per "
+             f"default 4 s P with Kp = 1, which settles in about 2.8 s, never settles within a "
+             f"2 s half period, so no residual could be compared). Per "
              f"reference switch (the step from rest excluded): rise time (10-90 %), settling "
              f"time (2 % band around the final angle, held for the last fifth of the interval at "
              f"least), overshoot, the steady error to the "
              f"reference, the residual RMS of the base strain from settling to the next "
              f"switch, the peak command and the ticks at the command limit (medians over the "
              f"switches; the RMS pooled).", "",
+             _design_text(), "",
              "| controller | model order (kept modes) | rise (s) | settling (s) | settled "
              "| overshoot (%) | steady error (V) | residual base strain RMS (V) "
              "| vs P Kp=1 (dB) | peak command (V) | ticks at limit | result |",
@@ -491,6 +507,21 @@ def report_lines(section: dict[str, Any]) -> list[str]:
               f"Rules: {_rules_text()}", "",
               "![Control](control.png)", ""]
     return lines
+
+
+def _design_text() -> str:
+    """The LQG designs' settings: ``ident design``'s defaults (ident.choices)."""
+    from ident import choices as c
+
+    return (f"Every LQG is `ident design` with its defaults (docs/controller-file.md): weights "
+            f"{c.DEFAULT_Q_ANGLE:g} on the hub angle, {c.DEFAULT_Q_STRAIN:g} on each strain, "
+            f"{c.DEFAULT_R_EFFORT:g} on the command and {c.DEFAULT_Q_INTEGRAL:g} on the integral "
+            f"of the angle error, whose leak has a {c.DEFAULT_INTEGRAL_LEAK_S:g} s time constant "
+            f"(a pure integrator hunts through the gear's friction and backlash after "
+            f"settling); the command rolled off above {c.DEFAULT_ROLLOFF_HZ:g} Hz; the estimator "
+            f"expects {c.DEFAULT_PROCESS_NOISE:g} V of disturbance with the command, "
+            f"{c.DEFAULT_STATE_NOISE:g} V on every state and {c.DEFAULT_ANGLE_NOISE:g} V "
+            f"({c.DEFAULT_OTHER_NOISE:g} V) of noise on the hub angle (the other outputs).")
 
 
 def _breakdown_lines(section: dict[str, Any], p1: float | None) -> list[str]:

@@ -429,3 +429,16 @@ def test_the_control_section(campaign):
     comp = section["comparison"]
     assert comp["met"] == (comp["reduction_db"] >= 10 and comp["settling_ok"]
                            and comp["trip"] is None)
+    # beside the target (each run's own window, as judged), the reduction over the common
+    # window, from the two runs' common-window residuals
+    p1b, fullb = runs["p1"]["breakdown"], full["breakdown"]
+    if p1b is not None and fullb is not None:
+        assert comp["common_window_db"] == pytest.approx(
+            20 * math.log10(p1b["common_rms_v"] / fullb["common_rms_v"]))
+        assert comp["common_from_s"] == fullb["common_from_s"]
+        assert f"{comp['common_window_db']:.1f} dB)" in comp["text"]
+    # the report says which design the LQG runs are (ident design's defaults)
+    from ident import choices
+
+    assert (f"{choices.DEFAULT_INTEGRAL_LEAK_S:g} s time constant" in body
+            and f"{choices.DEFAULT_Q_ANGLE:g} on the hub angle" in body)
