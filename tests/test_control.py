@@ -196,6 +196,25 @@ def test_ident_design_refuses_bad_weights_and_an_existing_out(tmp_path, capsys):
     assert json.loads(stdout)["integral_leak_s"] == 0.5
     assert read_controller(out)[0].source["integral_leak_s"] == 0.5
     assert read_controller(out)[0].A[-1, -1] == pytest.approx(math.exp(-small_plant().dt / 0.5))
+    # the defaults: a 1 s leak; --integral-leak 0 is a pure integrator
+    code, stdout, err = run_cli(ident_main, capsys, "design", model, "--out", out, "--force",
+                                "--json")
+    assert code == 0 and json.loads(stdout)["integral_leak_s"] == 1.0
+    code, stdout, err = run_cli(ident_main, capsys, "design", model, "--out", out, "--force",
+                                "--integral-leak", "0", "--json")
+    assert code == 0 and json.loads(stdout)["integral_leak_s"] is None
+    assert read_controller(out)[0].A[-1, -1] == 1.0
+    # --state-noise: refused when negative (one sentence naming the flag), recorded, used
+    code, _, err = run_cli(ident_main, capsys, "design", model, "--out", out, "--force",
+                           "--state-noise", "-0.1")
+    assert code == 2 and "--state-noise" in one_sentence(err)
+    code, stdout, err = run_cli(ident_main, capsys, "design", model, "--out", out, "--force",
+                                "--state-noise", "0.01", "--json")
+    assert code == 0 and json.loads(stdout)["weights"]["state_noise"] == 0.01
+    ctrl = read_controller(out)[0]
+    assert ctrl.source["weights"]["state_noise"] == 0.01
+    weights = dataclasses.replace(default_weights(small_plant().outputs), state_noise=0.01)
+    np.testing.assert_allclose(ctrl.estimator_L, design_lqg(small_plant(), weights).L)
 
 
 # ---- the controller file ----------------------------------------------------------------------
