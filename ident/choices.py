@@ -24,7 +24,7 @@ TRACKING = ("integral", "feedforward")
 #: Chosen by measurement on the simulated rig (docs/controller-file.md, "The defaults"): a
 #: stiff angle with a leaky integral (below) brings the hub in without overshoot, so it is not
 #: left stuck by the gear's friction beyond the target and then pushed through it
-DEFAULT_Q_ANGLE, DEFAULT_Q_STRAIN, DEFAULT_R_EFFORT, DEFAULT_Q_INTEGRAL = 700.0, 35.0, 1.0, 2000.0
+DEFAULT_Q_ANGLE, DEFAULT_Q_STRAIN, DEFAULT_R_EFFORT, DEFAULT_Q_INTEGRAL = 700.0, 35.0, 1.0, 1500.0
 #: the estimator's default noise (V): the potentiometer trusted most, the others less
 DEFAULT_PROCESS_NOISE, DEFAULT_ANGLE_NOISE, DEFAULT_OTHER_NOISE = 1.0, 0.005, 0.05
 #: the estimator's default white disturbance on every state of the model (standard deviation,

@@ -10,7 +10,7 @@ swings the hub +-35 degrees with a period of about 2 s; P with Kp = 1 rises from
 of a 6 V step in 0.55 s), but P with Kp = 1 overshoots by 22 % and settles in 2.8 s, and
 within a 2 s half period an angle must be in its 2 % band by 1.6 s (the judging's last
 fifth) to count as settled; at 4 s P never settles (it is still 0.6 V off at the switch)
-and the LQG, at 1.9 s, does not either, so there is no residual to compare. The judging's
+and the LQG, at about 2 s, does not either, so there is no residual to compare. The judging's
 dwell is not the obstacle: P is not done within 2 s. From 8 s on both settle:
 
 * the paper's P feedback with Kp = 0.7 and Kp = 1;
