@@ -201,6 +201,21 @@ def test_a_crc_failing_chunk_that_decodes_to_nonsense_times_is_damage(tmp_path):
     np.testing.assert_array_equal(fixed.tick, rec.tick)
 
 
+def test_a_summary_moved_by_a_copied_and_a_lost_chunk_is_found_and_used(tmp_path):
+    """The first chunk written twice and the last one cut out move the summary section away
+    from where the footer points; the reader finds it after the DataEnd record (its CRC
+    holds there), so the note can say how many samples the summary lists and which ticks
+    are missing at the end (found by the random test)."""
+    data = damaged(("ours", [("dup", 0.0, 0), ("drop", 1.0, 0)], 0))
+    path = tmp_path / "damaged.mcap"
+    path.write_bytes(data)
+    rec = read_recording(path)
+    _check_against_official(rec, data, "ours")
+    assert "where the footer points" in rec.lost_note and "its CRC holds" in rec.lost_note
+    assert f"the summary lists {N_OURS} samples" in rec.lost_note
+    assert "duplicated samples dropped" in rec.lost_note and not rec.complete
+
+
 def test_times_out_of_line_with_their_ticks():
     from rig.recording.reader import implausible_times
     tick = np.arange(20)

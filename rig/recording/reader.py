@@ -303,7 +303,7 @@ def _ticks_lost(ticks: np.ndarray, at: int, rate: float) -> str:
 
 
 def _lost_note(scan: Scan, ticks: np.ndarray, rate: float, duplicates: str,
-               gaps: list[Gap]) -> str:
+               gaps: list[Gap], kept: np.ndarray | None = None) -> str:
     """What was lost, in file order: damaged stretches (bytes, ticks), then truncation."""
     notes = []
     damage: list[Damage] = []
@@ -338,7 +338,9 @@ def _lost_note(scan: Scan, ticks: np.ndarray, rate: float, duplicates: str,
         notes.append(duplicates)
     if scan.footer and scan.summary_counts is not None:
         expected = sum(scan.summary_counts.get(cid, 0) for cid in scan.io_ids)
-        if expected > n_samples:
+        # the samples kept, one per tick: a chunk copied twice does not make up for one lost
+        read = n_samples if kept is None else len(kept)
+        if expected > read:
             where = "".join(f", {g.describe()}" for g in gaps[:3]) + (", ..." if len(gaps) > 3
                                                                        else "")
             first = int(ticks.min()) if len(ticks) else 0
@@ -347,7 +349,13 @@ def _lost_note(scan: Scan, ticks: np.ndarray, rate: float, duplicates: str,
                 lead = "tick 0" if first == 1 else f"ticks 0..{first - 1}"
                 where = f", {lead} missing before the first sample (t < {first / rate:.3f} s)" \
                     + where
-            notes.append(f"the summary lists {expected} samples but {n_samples} were read"
+            last = int(kept[-1]) if kept is not None and len(kept) else None
+            if last is not None and last + 1 < expected and not gaps and first == 0:
+                # every tick up to the last is there, so the missing ones come after it
+                tail = f"tick {last + 1}" if last + 2 == expected else \
+                    f"ticks {last + 1}..{expected - 1}"
+                where += f", {tail} missing after the last sample (t > {last / rate:.3f} s)"
+            notes.append(f"the summary lists {expected} samples but {read} were read"
                          + where)
     return "; ".join(notes)
 
@@ -472,7 +480,7 @@ def read_recording(path: str | os.PathLike, *, fast: bool = True) -> Recording:
         else:
             logs.append(LogEntry(**fields))
     gaps = find_gaps(tick, columns["t"])
-    note = _lost_note(scan, note_ticks, rate, duplicates, gaps)
+    note = _lost_note(scan, note_ticks, rate, duplicates, gaps, kept=tick)
     if damaged_ticks:
         note = f"{note}; {damaged_ticks}" if note else damaged_ticks
     lost = sum(d.end - d.start for d in scan.damage if not d.kept)

@@ -58,6 +58,7 @@ from .schemas import (
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
 _CHUNK_AT = struct.Struct("<QQ")
+_DATA_END = bytes([Op.DATA_END]) + _U64.pack(4)  # a DataEnd record up to its CRC
 _IO_LE = struct.Struct("<Q7d")
 _IO_BE = struct.Struct(">Q7d")
 _REC = IO_RECORD_DTYPE.itemsize
@@ -482,18 +483,26 @@ class Scan:
         start, _offsets, crc = struct.unpack_from("<QQI", data, fpos + 9)
         if not len(rec.MAGIC) < start <= fpos:
             return
+        moved = False
         if crc and zlib.crc32(memoryview(data)[start:fpos + 25]) != crc:
-            self._damage(start, start, f"the summary section the footer points to (byte "
-                         f"{start}) fails its CRC, so it was not used", kept=True)
-            return
+            found = self._moved_summary(data, fpos, crc)
+            if found is None:
+                self._damage(start, start, f"the summary section the footer points to (byte "
+                             f"{start}) fails its CRC, so it was not used", kept=True)
+                return
+            self._damage(found, found, f"the summary section is at byte {found}, not at byte "
+                         f"{start} where the footer points (bytes were added or removed "
+                         "before it); its CRC holds, so it was used", kept=True)
+            start, moved = found, True
         pos = start
         while pos + 9 <= fpos:
             op = data[pos]
             end = pos + 9 + _U64.unpack_from(data, pos + 1)[0]
             if end > fpos:
                 return
-            if op == Op.CHUNK_INDEX:
+            if op == Op.CHUNK_INDEX and not moved:
                 # message start and end time, then the chunk's offset and record length
+                # (not of a moved summary: the offsets after the change are off)
                 if end - pos < 41:
                     return  # a field would run past the record (as Fields would say)
                 offset, chunk_length = _CHUNK_AT.unpack_from(data, pos + 25)
@@ -506,6 +515,19 @@ class Scan:
             pos = end
         # the summary holds together: the linear scan can stop where it begins
         self.summary_start = start
+
+    @staticmethod
+    def _moved_summary(data: bytes, fpos: int, crc: int) -> int | None:
+        """Where the summary section really begins when the footer's offset is off (a chunk
+        copied twice or cut out before it): right after the last DataEnd record, if the
+        footer's CRC holds from there."""
+        at = data.rfind(_DATA_END, len(rec.MAGIC), fpos)
+        if at < 0:
+            return None
+        start = at + len(_DATA_END) + 4
+        if start <= fpos and zlib.crc32(memoryview(data)[start:fpos + 25]) == crc:
+            return start
+        return None
 
     def _record(self, op: int, buf, pos: int, end: int, in_chunk: bool) -> None:
         f = Fields(buf, pos + 9, end)
