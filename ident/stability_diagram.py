@@ -401,6 +401,13 @@ def stabilization(
     if significance:
         shares, limits = _cluster_shares(grouped, u, y, vectors, q, sv, dt, mrm_fraction)
         grouped = with_significance(grouped, shares, limits)
+    return diagram_of(orders, poles, grouped, q, int(y.shape[0]), dt, sv, tol)
+
+
+def diagram_of(orders, poles, grouped, q: int, n_samples: int, dt: float, sv, tol
+               ) -> StabilizationDiagram:
+    """The diagram of the classified ``poles`` of each order, each pole marked with the
+    physical cluster of ``grouped`` it belongs to (shared with ``ident.stream``)."""
     clusters = grouped.physical
     where = {(orders.index(mb.order), mb.index): ci for ci, c in enumerate(clusters)
              for mb in c.members}
@@ -408,5 +415,5 @@ def stabilization(
         tuple(Pole(p.order, p.lam, p.freq_hz, p.zeta, p.shape, p.cls, p.mac, where.get((k, i)))
               for i, p in enumerate(order_poles))
         for k, order_poles in enumerate(poles))
-    return StabilizationDiagram(tuple(orders), q, int(y.shape[0]), float(dt), sv, final,
+    return StabilizationDiagram(tuple(orders), q, int(n_samples), float(dt), sv, final,
                                 tuple(clusters), tol, grouped.min_support, grouped)

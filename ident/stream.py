@@ -448,8 +448,7 @@ def stabilization_stream(chunks: Chunks, dt: float | Callable[[], float], orders
     rounding.
     """
     from .clustering import ClusterOptions, cluster_poles, significance_share, with_significance
-    from .stability_diagram import (Pole, StabilizationDiagram, Tolerances, _order_poles,
-                                    classify)
+    from .stability_diagram import Tolerances, _order_poles, classify, diagram_of
 
     orders = sorted({int(n) for n in orders})
     if min_count is not None and int(min_count) < 1:
@@ -489,12 +488,4 @@ def stabilization_stream(chunks: Chunks, dt: float | Callable[[], float], orders
                 shares[i] = float(values[j]) / top
                 limits[i] = limit
         grouped = with_significance(grouped, shares, limits)
-    clusters = grouped.physical
-    where = {(orders.index(mb.order), mb.index): ci for ci, c in enumerate(clusters)
-             for mb in c.members}
-    final = tuple(
-        tuple(Pole(p.order, p.lam, p.freq_hz, p.zeta, p.shape, p.cls, p.mac, where.get((i, j)))
-              for j, p in enumerate(order_poles))
-        for i, order_poles in enumerate(poles))
-    return StabilizationDiagram(tuple(orders), q, int(k), dt, sv, final, tuple(clusters), tol,
-                                grouped.min_support, grouped)
+    return diagram_of(orders, poles, grouped, q, int(k), dt, sv, tol)
