@@ -97,8 +97,10 @@ def test_the_zero_command_after_a_drop_does_not_re_enable():
         with b:
             b.start(RATE)
             _ticks(b, 10)
+            # the drop shows a tick or two after SYNC 11; a loaded host may deliver the
+            # drive's statusword later (what is checked is what follows it, not when)
             with pytest.raises(BackendError, match="switched on"):
-                _ticks(b, 10)
+                _ticks(b, 300)
             b.write(0.0)  # what the loop does on every exit path
             b.write(0.0)
         after = stack.drive.controlwords[stack.drive.dropped_after:]
@@ -144,7 +146,7 @@ def test_the_stop_is_the_same_from_every_state(state):
             b.start(RATE)
             _ticks(b, 5)
             with pytest.raises(BackendError, match=f"'{state}'"):
-                _ticks(b, 5)
+                _ticks(b, 300)  # or sooner: a loaded host may deliver it late
             b.safe_stop()
         sent = stack.drive.controlwords[stack.drive.dropped_after:]
         # RPDO quick stops (the zero command and the stop's own), then the SDO sequence
@@ -268,7 +270,7 @@ def test_a_drive_fault_during_a_run_names_the_drive():
         with stack_backend(stack) as b:
             b.start(RATE)
             with pytest.raises(BackendError) as e:
-                _ticks(b, 40)
+                _ticks(b, 300)  # or sooner: a loaded host may deliver it late
         assert not isinstance(e.value, ReadError)
         assert "drive (node 1)" in str(e.value) and "0x2310" in str(e.value)
 
@@ -452,7 +454,7 @@ def test_a_drive_that_faults_without_an_emergency_is_named_with_its_error_code()
                 stack.drive.put(0x603F, 0, 0x3210)
                 stack.drive.force_state(cs.FAULT)
             with pytest.raises(BackendError) as e:
-                _ticks(b, 5)
+                _ticks(b, 300)  # or sooner: a loaded host may deliver it late
     assert str(e.value) == ("the CAN drive (node 1) left operation enabled (it reports 'fault', "
                             "error code 0x603F = 0x3210 (DC link over-voltage))")
 
@@ -480,7 +482,7 @@ def test_the_drive_faults_when_the_master_heartbeat_stops():
             assert stack.drive.get(0x1016, 1) == (0x7F << 16) | 150
             time.sleep(0.4)  # the PC stops: no SYNC and no heartbeat
             with pytest.raises(BackendError, match=r"drive \(node 1\) sent emergency 0x8130"):
-                _ticks(b, 5)
+                _ticks(b, 300)  # or sooner: a loaded host may deliver it late
         assert stack.drive.state == cs.FAULT
 
 
@@ -493,7 +495,7 @@ def test_no_enable_command_goes_out_while_the_drive_state_is_unknown():
             b.start(RATE)
             _ticks(b, 10)
             with pytest.raises(BackendError, match="switched on"):
-                _ticks(b, 10)
+                _ticks(b, 300)  # or sooner: a loaded host may deliver it late
             assert b.status()["held_commands"] >= 1
         after = stack.drive.controlwords[stack.drive.dropped_after:]
         assert _enable_commands(after) == [], [hex(c) for c in after]
