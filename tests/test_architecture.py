@@ -164,3 +164,59 @@ def test_the_docs_the_architecture_page_names_exist():
     text = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
     for name in re.findall(r"\(([a-z0-9-]+\.md)\)", text):
         assert (ROOT / "docs" / name).is_file(), name
+
+
+def _third_party_imports() -> dict[str, set[str]]:
+    """Top-level names of the modules outside the project and the standard library that
+    the packages import (anywhere: lazy imports too, but not those a ``try`` guards with
+    ``except ImportError``) -> the modules importing them."""
+    import sys
+
+    def guarded(tree) -> set[int]:
+        # imports inside ``try: ... except ImportError`` are optional by design
+        ids = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Try) and any(
+                    isinstance(h.type, ast.Name) and h.type.id in ("ImportError",
+                                                                   "ModuleNotFoundError")
+                    for h in node.handlers):
+                ids.update(id(n) for stmt in node.body for n in ast.walk(stmt))
+        return ids
+
+    found: dict[str, set[str]] = {}
+    for module, path in SOURCES.items():
+        tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+        optional = guarded(tree)
+        for node in ast.walk(tree):
+            if id(node) in optional:
+                continue
+            if isinstance(node, ast.Import):
+                tops = [alias.name.split(".")[0] for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+                tops = [node.module.split(".")[0]]
+            else:
+                continue
+            for top in tops:
+                if top not in PACKAGES and top not in sys.stdlib_module_names:
+                    found.setdefault(top, set()).add(module)
+    return found
+
+
+#: distribution name (pyproject) -> the top-level module it provides
+PROVIDES = {"python-can": "can", "foxglove-sdk": "foxglove", "control": "control",
+            "zstandard": "zstandard", "mcap": "mcap", "nidaqmx": "nidaqmx", "numpy": "numpy",
+            "scipy": "scipy", "matplotlib": "matplotlib", "canopen": "canopen",
+            "tomli": "tomli"}
+
+
+def test_every_library_the_packages_import_is_a_dependency():
+    """`pip install .` must bring every library a command can import (python-control was
+    only a test extra, so `rig reproduce` of a fresh install stopped at its LQG design)."""
+    text = (ROOT / "pyproject.toml").read_text(encoding="utf-8")
+    block = text.split("dependencies = [", 1)[1].split("]", 1)[0]
+    dists = {re.match(r"[A-Za-z0-9_.-]+", line.strip().strip('"')).group(0).lower()
+             for line in block.splitlines() if line.strip().startswith('"')}
+    provided = {PROVIDES.get(d, d.replace("-", "_")) for d in dists}
+    missing = {top: sorted(mods) for top, mods in _third_party_imports().items()
+               if top not in provided}
+    assert not missing, missing
