@@ -28,7 +28,7 @@ import numpy as np
 
 from .errors import DataError, ModelFileError, OrderError
 from .hankel import HankelProducts, _split, products_from_edges
-from .lstsq import InputFit, solve_input_matrix
+from .lstsq import InputFit, solve_input_matrices
 from .modal import ModalForm, modal_decomposition
 from .moments import Chunks, moments_from_chunks, reblock
 from .preprocess import PreprocessOptions, rest_length
@@ -317,19 +317,34 @@ def _decompose(lp: _LagPass, m: int, q: int, count: int) -> tuple[np.ndarray, np
 
 
 def _realise(vectors, sv, order, q, m, r, dt, stats, estimate_d, estimate_x0) -> StreamFit:
-    obs = vectors[:, :order]
-    c = obs[:m].copy()
-    a = shift_invariance(obs, m)
-    try:
-        modal, psi = modal_decomposition(a, np.zeros((order, r)), c, None, dt)
-    except ModelFileError:
-        raise DataError(f"the order-{order} ORSE model has a defective A (no modal form); "
-                        "try another order") from None
-    fit = solve_input_matrix(modal, None, None, estimate_d=estimate_d, estimate_x0=estimate_x0,
-                             stats=stats)
-    modal = dataclasses.replace(modal, B=fit.B, D=fit.D)
-    return StreamFit(modal, a, np.real(psi @ fit.B), c, fit.D, np.real(psi @ fit.eta0), sv,
-                     int(order), int(q), stats.n_samples, fit)
+    return _realise_many(vectors, [sv], [order], q, m, r, dt, stats, estimate_d,
+                         estimate_x0)[0]
+
+
+def _realise_many(vectors, svs, orders, q, m, r, dt, stats, estimate_d, estimate_x0
+                  ) -> list[StreamFit]:
+    """The streamed ORSE model of each order, their least squares solved together (one
+    more pass over the record for all their poles, :func:`ident.lstsq.solve_input_matrices`)."""
+    parts = []
+    for order in orders:
+        obs = vectors[:, :order]
+        c = obs[:m].copy()
+        a = shift_invariance(obs, m)
+        try:
+            modal, psi = modal_decomposition(a, np.zeros((order, r)), c, None, dt)
+        except ModelFileError:
+            raise DataError(f"the order-{order} ORSE model has a defective A (no modal form); "
+                            "try another order") from None
+        parts.append((order, a, c, modal, psi))
+    fits = solve_input_matrices([p[3] for p in parts], None, None, estimate_d=estimate_d,
+                                estimate_x0=estimate_x0, stats=stats)
+    out = []
+    for (order, a, c, modal, psi), fit, sv in zip(parts, fits, svs, strict=True):
+        modal = dataclasses.replace(modal, B=fit.B, D=fit.D)
+        out.append(StreamFit(modal, a, np.real(psi @ fit.B), c, fit.D,
+                             np.real(psi @ fit.eta0), sv, int(order), int(q), stats.n_samples,
+                             fit))
+    return out
 
 
 def sweep_stream(chunks: Chunks, dt: float | Callable[[], float], orders: Sequence[int],
@@ -359,12 +374,8 @@ def sweep_stream(chunks: Chunks, dt: float | Callable[[], float], orders: Sequen
     orders, q, stats, sv, vectors = _first_pass(chunks, orders, block_rows, n_singular_values)
     r, m = stats.r, stats.m
     dt = float(dt() if callable(dt) else dt)
-    out = []
-    for n in orders:
-        keep = max(n, min(n_singular_values, len(sv)))
-        out.append(_realise(vectors, sv[:keep], n, q, m, r, dt, stats, estimate_d,
-                            estimate_x0))
-    return out
+    svs = [sv[:max(n, min(n_singular_values, len(sv)))] for n in orders]
+    return _realise_many(vectors, svs, orders, q, m, r, dt, stats, estimate_d, estimate_x0)
 
 
 def fit_stream(chunks: Chunks, dt: float | Callable[[], float], order: int,

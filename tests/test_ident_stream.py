@@ -93,6 +93,23 @@ def test_streamed_sweep_equals_streamed_fits(record):
         assert np.allclose(row.delta, ident.prediction_error(y, single.y_hat)[0], rtol=1e-6)
 
 
+def test_streamed_sweep_reads_the_record_twice_whatever_the_orders(record):
+    """One pass for the statistics and lag sums, one more for every order's least
+    squares together (not one per order: a day-long file would be read once per order)."""
+    path, u, y, _ = record
+    passes = []
+
+    def chunks():
+        passes.append(1)
+        yield from mom.in_memory(u, y, 500)()
+
+    sweep_stream(chunks, 1 / RATE, [5], 40)
+    one = len(passes)
+    passes.clear()
+    rows = sweep_stream(chunks, 1 / RATE, [4, 5, 6, 7], 40)
+    assert len(passes) == one <= 3 and [r.order for r in rows] == [4, 5, 6, 7]
+
+
 def test_streamed_fit_keeps_no_model_output(record):
     path, u, y, _ = record
     res = fit_stream(reblock(mom.in_memory(u, y, 1000)), 1 / RATE, 5, 30)
