@@ -61,23 +61,35 @@ def mrm(modal: ModalForm, u: np.ndarray, output_scale: Sequence[float] | None = 
     u = u[:, None] if u.ndim == 1 else u
     if u.ndim != 2 or u.shape[1] != modal.r:  # the same refusal as the simulation
         next(mode_responses(modal, u), None)
-    ones = np.ones(u.shape[0])
+    n = u.shape[0]
+    ones = np.ones(min(n, _MRM_BLOCK))
     out = []
     for mode in modal.modes:
         i = mode.index[0]
         if mode.is_pair:
-            eta = first_order(modal.lam[i], u @ modal.B[i])
-            # 2 Re(c eta) for every output at once: [Re eta, Im eta] (K, 2) times (2, m)
-            parts = np.column_stack([eta.real, eta.imag])
+            eta = np.ascontiguousarray(first_order(modal.lam[i], u @ modal.B[i]),
+                                       dtype=complex)
+            # 2 Re(c eta) for every output at once: [Re eta, Im eta] (K, 2) - the complex
+            # array's own memory, no copy - times (2, m)
+            parts = eta.view(np.float64).reshape(n, 2)
             weights = np.vstack([2.0 * modal.C[:, i].real, -2.0 * modal.C[:, i].imag])
         else:
             parts = first_order(modal.lam[i].real, u @ modal.B[i].real)[:, None]
             weights = modal.C[:, i].real[None, :]
+        total = np.zeros(modal.m)
         with np.errstate(over="ignore", invalid="ignore"):  # a growing mode: inf
-            resp = np.abs(parts @ weights)  # (K, m)
-            # the mean along the record as one product (numpy's first-axis mean is slow)
-            out.append(float(np.max(ones @ resp)) / u.shape[0])
+            # in blocks that stay in cache: the response, its magnitude and its sum along
+            # the record (one product: numpy's first-axis sum is slow)
+            for a in range(0, n, _MRM_BLOCK):
+                resp = parts[a:a + _MRM_BLOCK] @ weights  # (block, m)
+                np.abs(resp, out=resp)
+                total += ones[:resp.shape[0]] @ resp
+        out.append(float(np.max(total)) / n)
     return np.array(out)
+
+
+#: samples per block of :func:`mrm`'s sums (a block's response fits in the cache)
+_MRM_BLOCK = 32_768
 
 
 def msv(modal: ModalForm, n_samples: int, output_scale: Sequence[float] | None = None
