@@ -41,3 +41,6 @@ DEFAULT_ROLLOFF_HZ: float | None = 4.0
 DEFAULT_INTEGRAL_LEAK_S: float | None = 1.0
 
 
+
+#: what :func:`ident.fit` estimates a model for (its ``focus``, ``ident fit --focus``)
+FOCUS_CHOICES = ("simulation", "prediction")

@@ -48,7 +48,7 @@ from cliutil import (
 )
 from cliutil import Parser as _Parser
 
-from .choices import PER_ORDER, PRESETS
+from .choices import FOCUS_CHOICES, PER_ORDER, PRESETS
 from .errors import IdentError
 
 __all__ = ["build_parser", "main"]  # parse_orders is importable too (module __getattr__)
@@ -224,6 +224,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="skip the modes' standard deviations from independent data segments")
     p.add_argument("--no-innovation", action="store_true",
                    help="skip the Kalman gain K and innovation covariance")
+    p.add_argument("--focus", choices=FOCUS_CHOICES, default="simulation",
+                   help="estimate the model for simulation (default: ORSE's model, then K) or "
+                        "for one-step prediction (A, B, C, K refined together by the "
+                        "prediction-error method; small models only)")
     p.add_argument("--out", metavar="MODEL.json", help="write the model file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     _stream_arg(p)

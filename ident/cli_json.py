@@ -86,7 +86,14 @@ def fit_json(res: Any, n_singular_values: int = N_SINGULAR_VALUES) -> dict[str, 
         "modes": mode_json(res.modal, getattr(res, "spread", None)),
         "innovation": innovation_json(getattr(res, "model", None),
                                       getattr(res, "innovation", None)),
+        "focus": _focus(getattr(res, "model", None)),
     })
+
+
+def _focus(model: Any) -> str:
+    """What the model was estimated for (``ident fit --focus``; older models: simulation)."""
+    source = getattr(model, "source", None) or {}
+    return str(source.get("focus", "simulation"))
 
 
 def sweep_json(results: Any) -> dict[str, Any]:

@@ -238,6 +238,10 @@ def _fit_window(model: Model, args) -> tuple[float | None, float | None]:
 
 @speaks_flags
 def cmd_fit(args) -> int:
+    focus = getattr(args, "focus", "simulation")
+    if focus == "prediction" and (args.no_innovation or getattr(args, "stream", False)):
+        raise DataError("--focus prediction refines the model's Kalman gain on the data in "
+                         "memory, so it cannot go with --no-innovation or --stream")
     if getattr(args, "stream", False):
         return _streamed(args, [args.order], args.block_rows)[0]
     data = load(args, args.file, args.start, args.duration)
@@ -245,7 +249,7 @@ def cmd_fit(args) -> int:
               preprocess_options=fit_options(args, data), inputs=data.inputs,
               outputs=data.outputs, source=data.source(), estimate_d=args.feedthrough,
               estimate_x0=args.x0 == "estimate", innovation=not args.no_innovation,
-              uncertainty=not args.no_uncertainty)
+              uncertainty=not args.no_uncertainty, focus=focus)
     if not args.no_innovation and not res.model.has_innovation:
         note("the data cannot support a Kalman gain for this model (too few samples or a "
              "diverging simulation); the model file carries none")

@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from .choices import FOCUS_CHOICES
+from .errors import DataError
 from .modal import ModalForm
 from .model_file import Model, default_names, model_from_modal
 from .orse import N_SINGULAR_VALUES, OrseResult, as_signals, orse, orse_sweep
@@ -53,6 +55,9 @@ class FitResult:
         mode's frequency and damping from independent data segments), when asked.
     innovation : Innovation or None
         The Kalman gain and innovation covariance (also in ``model``), when asked.
+    y_hat : ndarray or None
+        The simulated output (scaled units) of ``model`` when it is not ORSE's own (focus
+        prediction: :func:`with_prediction_focus`); ``validation`` and the ratios use it.
     """
 
     model: Model
@@ -61,11 +66,12 @@ class FitResult:
     prep: PreprocessResult
     spread: dict[str, Any] | None = None
     innovation: Any = None
+    y_hat: np.ndarray | None = None
 
     @cached_property
     def validation(self) -> Validation:
         """Eq (40), the fit percent and the simulated output on the identification data."""
-        return compare(self.prep.y, self.orse.y_hat)
+        return compare(self.prep.y, self.orse.y_hat if self.y_hat is None else self.y_hat)
 
     @cached_property
     def _ratios(self) -> tuple[np.ndarray, np.ndarray]:
@@ -74,7 +80,7 @@ class FitResult:
             delta = np.sqrt(fit.sse / fit.yy)
             percent = np.where(fit.y_centred > 0,
                                100.0 * (1.0 - np.sqrt(fit.sse / fit.y_centred)), np.nan)
-        if fit.method != "moments" or not np.all(delta > SSE_RELIABLE):
+        if fit.method != "moments" or not np.all(delta > SSE_RELIABLE) or self.y_hat is not None:
             # nearly exact fits: the normal equations' squared errors lose their digits
             return self.validation.delta, self.validation.fit_percent
         return delta, percent
@@ -176,6 +182,61 @@ def with_innovation(result: FitResult) -> FitResult:
     return dataclasses.replace(result, model=model, innovation=inn)
 
 
+def with_prediction_focus(result: FitResult) -> FitResult:
+    """``result`` with its innovation model refined for one-step prediction
+    (:func:`ident.pem.refine_for_prediction`, from the ORSE model and its Kalman gain) and
+    brought back to the real block-diagonal modal form, modes in paper order.
+
+    The provenance records ``focus: "prediction"`` and the refinement's costs. A result
+    without a Kalman gain (the data could not support it) is refined from ``K = 0``.
+
+    Raises
+    ------
+    OrderError
+        A model with more parameters than :data:`ident.pem.MAX_PARAMETERS` (``focus``).
+    """
+    from .modal import modal_decomposition
+    from .pem import refine_for_prediction
+
+    m0 = result.model
+    k0 = m0.K if m0.has_innovation else np.zeros((m0.n, m0.m))
+    x0 = m0.source.get("x0")
+    ref = refine_for_prediction(m0.A, m0.B, m0.C, m0.D, k0, result.prep.u, result.prep.volts,
+                                x0=None if x0 is None else np.asarray(x0, dtype=float),
+                                estimate_d=bool(m0.source.get("estimate_d")))
+    source = dict(m0.source)
+    source["focus"] = "prediction"
+    source["prediction_refinement"] = {
+        "refined": ref.kept, "evaluations": ref.evaluations,
+        "cost_before": ref.cost_before, "cost_after": ref.cost_after,
+    }
+    if not ref.kept:
+        return dataclasses.replace(result, model=dataclasses.replace(m0, source=source))
+    from .innovation import Innovation, _one_step_residual, _radius
+    from .pem import BURN_IN
+
+    modal, _ = modal_decomposition(ref.A, ref.B, ref.C, ref.D, m0.dt)
+    new = model_from_modal(modal, m0.inputs, m0.outputs, source)
+    # x_new = T x_old: T from the observability matrices of the two realisations
+    obs_old = np.vstack([ref.C @ np.linalg.matrix_power(ref.A, i) for i in range(m0.n)])
+    obs_new = np.vstack([new.C @ np.linalg.matrix_power(new.A, i) for i in range(m0.n)])
+    t = np.linalg.lstsq(obs_new, obs_old, rcond=None)[0]
+    k_new = t @ ref.K
+    if ref.x0 is not None:
+        source["x0"] = [float(x) for x in t @ ref.x0]
+    start = None if ref.x0 is None else np.asarray(source["x0"])
+    resid = _one_step_residual(new.A, new.B, new.C, new.D, k_new, result.prep.u,
+                               result.prep.volts, start)
+    re = np.atleast_2d(np.cov(resid[0 if start is not None else BURN_IN:].T))
+    re = 0.5 * (re + re.T)
+    new = dataclasses.replace(new, K=k_new, innovation_covariance=re, source=source)
+    inn = Innovation(k_new, re, _radius(new.A - k_new @ new.C))
+    from .simulate import simulate
+
+    y_hat = simulate(new, result.prep.u, start) * result.prep.scales
+    return dataclasses.replace(result, model=new, modal=modal, innovation=inn, y_hat=y_hat)
+
+
 def with_spread(result: FitResult, segments: int | None = None) -> FitResult:
     """``result`` with the standard deviations of its modes' frequencies and damping ratios
     from independent segments of its data (:func:`ident.uncertainty.segment_spread`)."""
@@ -201,6 +262,7 @@ def fit(
     source: Mapping[str, Any] | None = None,
     innovation: bool = False,
     uncertainty: bool = False,
+    focus: str = "simulation",
 ) -> FitResult:
     """Identify a model the paper's way: section-6 preprocessing, ORSE, unscaling.
 
@@ -231,6 +293,13 @@ def fit(
     uncertainty : bool
         Also estimate each mode's frequency and damping spread from data segments
         (:func:`with_spread`; ``ident fit`` does).
+    focus : {"simulation", "prediction"}
+        What the model is estimated for. ``"simulation"`` (the default): ORSE's model,
+        estimated for simulation (output error), with its Kalman gain fitted after it.
+        ``"prediction"`` (as MATLAB's ``n4sidOptions('Focus', 'prediction')``): that
+        model and gain are then refined together for one-step prediction
+        (:func:`with_prediction_focus`, :mod:`ident.pem`); the result always carries a
+        Kalman gain.
 
     Returns
     -------
@@ -239,8 +308,13 @@ def fit(
     Raises
     ------
     OrderError, DataError
-        For impossible orders or block rows, too few samples, NaNs, a constant input.
+        For impossible orders or block rows, too few samples, NaNs, a constant input; an
+        OrderError for a focus-prediction model too large to refine.
+        A DataError for an unknown ``focus``.
     """
+    if focus not in FOCUS_CHOICES:
+        raise DataError(f"`focus` must be 'simulation' or 'prediction', got {focus!r}",
+                        parameter="focus")
     u, y = as_signals(u, y)
     inputs, outputs = _names(u, y, inputs, outputs)
     options = preprocess_options or PreprocessOptions.for_outputs(outputs)
@@ -248,8 +322,10 @@ def fit(
     res = orse(prep.u, prep.y, order, block_rows, dt=dt, estimate_d=estimate_d,
                estimate_x0=estimate_x0)
     result = _result(res, prep, dt, inputs, outputs, source, estimate_d, estimate_x0)
-    if innovation:
+    if innovation or focus == "prediction":
         result = with_innovation(result)
+    if focus == "prediction":
+        result = with_prediction_focus(result)
     if uncertainty:
         result = with_spread(result)
     return result

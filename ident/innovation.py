@@ -309,6 +309,36 @@ def predictor_states(model, k: np.ndarray, u: np.ndarray, y: np.ndarray,
         return np.real(eta @ vec.T)
 
 
+def estimate_predictor_x0(model, k: np.ndarray, u: np.ndarray, y: np.ndarray,
+                          horizon: float = 1) -> np.ndarray:
+    """Least-squares initial state ``x(0|-1)`` of the ``horizon``-step-ahead predictions.
+
+    The predictions are affine in the initial state, so the columns of their free
+    response are :func:`predict` from each unit state minus :func:`predict` from zero; the
+    state minimising ``|| y - y(t|t-horizon) ||`` follows by linear least squares. This
+    is the initial state to compare predictions with (the simulation's,
+    :func:`ident.validate.estimate_x0`, starts the predictor off its best start).
+
+    Examples
+    --------
+    >>> a, b, c, d = np.array([[0.9]]), np.array([[1.0]]), np.array([[1.0]]), np.zeros((1, 1))
+    >>> u = np.zeros((30, 1))
+    >>> y = 2.0 * 0.9 ** np.arange(30.0)[:, None]
+    >>> round(float(estimate_predictor_x0((a, b, c, d), np.array([[0.5]]), u, y)[0]), 6)
+    2.0
+    """
+    a = _matrices(model)[0]
+    n = a.shape[0]
+    y = np.asarray(y, dtype=float).reshape(len(y), -1)
+    base = predict(model, k, u, y, horizon)
+    if n == 0:
+        return np.zeros(0)
+    phi = np.stack([predict(model, k, u, y, horizon, np.eye(n)[i]) - base for i in range(n)],
+                   axis=-1)  # (K, m, n)
+    x0, *_ = np.linalg.lstsq(phi.reshape(-1, n), (y - base).reshape(-1), rcond=None)
+    return x0
+
+
 def predict(model, k: np.ndarray, u: np.ndarray, y: np.ndarray, horizon: float,
             x0: np.ndarray | None = None) -> np.ndarray:
     """The ``horizon``-step-ahead predictions ``y(t | t - horizon)`` of the innovation model.

@@ -378,7 +378,9 @@ def validate_model(model: Model, u: np.ndarray, y: np.ndarray, *,
     options : PreprocessOptions, optional
         Override the recorded preprocessing.
     x0 : {"zero", "estimate"}
-        Start the simulation at rest, or from the least-squares initial state.
+        Start the simulation (or the predictor) at rest, or from the least-squares initial
+        state (of the predictions compared, for a finite ``horizon``:
+        :func:`ident.innovation.estimate_predictor_x0`).
     horizon : int or math.inf
         Steps ahead: ``inf`` (the default) compares the simulation (output error); a
         whole number ``k >= 1`` the ``k``-step-ahead predictions of the model's
@@ -405,10 +407,12 @@ def validate_model(model: Model, u: np.ndarray, y: np.ndarray, *,
         raise ModelFileError("the model carries no Kalman gain K, so it cannot predict "
                              "`horizon` steps ahead; refit it with ident fit (which estimates "
                              "K) or validate by simulation", parameter="horizon")
-    from .innovation import predict
-    from .validate import compare, estimate_x0
+    from .innovation import estimate_predictor_x0, predict
+    from .validate import compare
 
-    start = estimate_x0(model, prep.u, prep.volts) if x0 == "estimate" else None
+    # "estimate": the predictor's own least-squares initial state x(0|-1)
+    start = (estimate_predictor_x0(model, model.K, prep.u, prep.volts, horizon)
+             if x0 == "estimate" else None)
     y_hat = predict(model, model.K, prep.u, prep.volts, horizon, start)
     v = compare(prep.volts, y_hat)
     return dataclasses.replace(v, x0=start, horizon=int(horizon)), prep

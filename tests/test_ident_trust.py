@@ -15,11 +15,12 @@ from ident_plants import add_noise, modal_plant, random_input
 
 import ident
 from ident.cli import main
-from ident.errors import ModelFileError
+from ident.errors import DataError, ModelFileError
 from ident.frf import h1_estimate
 from ident.innovation import innovation_model, predict
 from ident.modal import freq_damping
 from ident.model_file import Model, load_model, save_model
+from ident.orse import orse
 from ident.uncertainty import segment_spread
 from ident.validate import fit_percent
 from ident.workflow import validate_model
@@ -276,8 +277,9 @@ def plant_with_process_noise(seed, q_scale, n=4000):
 
 def process_noise_case(seed, q_scale):
     """One-step fit percent on the second half: flexrig's model and gain, nfoursid's (None
-    when its Kalman filter fails), the true model with the true gain, and flexrig's model
-    with the gain fitted on the second half itself (the best gain for that model)."""
+    when its Kalman filter fails), the true model with the true gain, flexrig's model
+    with the gain fitted on the second half itself (the best gain for that model), and
+    flexrig's model with focus prediction."""
     p, u, y, k_true = plant_with_process_noise(seed, q_scale)
     half = len(u) // 2
     res = ident.fit(u[:half], y[:half], p.dt, 5, preprocess_options=OFF, estimate_x0=True,
@@ -293,15 +295,30 @@ def process_noise_case(seed, q_scale):
     k_best = innovation_model(m, u[half:], y[half:]).K
     own = fit_percent(y[half:], predict((m.A, m.B, m.C, m.D), m.K, u, y, 1)[half:])
     oracle = fit_percent(y[half:], predict((m.A, m.B, m.C, m.D), k_best, u, y, 1)[half:])
-    return ours.fit_percent, theirs, best, own, oracle
+    focused = prediction_focus_one_step(u, y, half, p.dt)
+    return ours.fit_percent, theirs, best, own, oracle, focused
+
+
+def prediction_focus_one_step(u, y, half, dt):
+    """One-step fit percent on the second half of the focus-prediction model of the first."""
+    res = ident.fit(u[:half], y[:half], dt, 5, preprocess_options=OFF, estimate_x0=True,
+                    focus="prediction")
+    assert res.model.source["focus"] == "prediction"
+    assert res.model.source["prediction_refinement"]["refined"]
+    assert res.innovation.predictor_radius < 1
+    v, _ = validate_model(res.model, u[half:], y[half:], options=OFF, x0="estimate",
+                          horizon=1)
+    return v.fit_percent
 
 
 def test_one_step_with_process_noise_as_good_as_nfoursid():
     """Noise through K (the case a Kalman gain is for): flexrig's one-step prediction is
-    at least nfoursid's, and within half a point of the true predictor's."""
-    ours, theirs, best, _, _ = process_noise_case(0, 1e-3)
+    at least nfoursid's, and within half a point of the true predictor's (focus
+    prediction: within 0.1 point)."""
+    ours, theirs, best, _, _, focused = process_noise_case(0, 1e-3)
     assert theirs is not None and np.all(ours >= theirs - 1e-9), (ours, theirs)
     assert np.all(ours >= best - 0.5), (ours, best)
+    assert np.all(focused >= theirs) and np.all(focused >= best - 0.1), (focused, best)
 
 
 @pytest.mark.slow
@@ -311,21 +328,103 @@ def test_one_step_with_process_noise_many_cases():
     filter fails on the other two), 0.08 and 0.22 points below it on one output in two
     (seeds 3 and 5 at Q = 0.01 I). flexrig's gain is not what limits it: a gain fitted
     on the validation half itself gains at most 0.07 points; the rest is ORSE's
-    deterministic part (A, B, C estimated for simulation, not for prediction)."""
+    deterministic part (A, B, C estimated for simulation, not for prediction). With
+    focus prediction (A, B, C, K refined together for one-step prediction) flexrig is at
+    or above nfoursid on every output of every comparable case, and within 0.06 points of
+    the true predictor."""
     rows = []
     for seed in range(6):
         for q_scale in (1e-3, 1e-2):
             rows.append(process_noise_case(seed, q_scale))
-    compared = [(o, t) for o, t, *_ in rows if t is not None]
+    compared = [(row[0], row[1], row[5]) for row in rows if row[1] is not None]
     assert len(compared) >= 8
-    ours = np.array([o for o, _ in compared])
-    theirs = np.array([t for _, t in compared])
+    ours = np.array([o for o, _, _ in compared])
+    theirs = np.array([t for _, t, _ in compared])
+    focused = np.array([f for _, _, f in compared])
     assert ours.mean() >= theirs.mean()
     assert np.mean(np.all(ours >= theirs - 1e-9, axis=1)) >= 0.75
     assert np.all(ours >= theirs - 0.3)
-    for o, _, best, own, oracle in rows:
+    assert np.all(focused >= theirs), (focused, theirs)  # focus prediction: every case
+    for o, _, best, own, oracle, f in rows:
         assert np.all(o >= best - 0.5)  # within half a point of the true predictor
         assert np.all(own >= oracle - 0.1)  # the gain is (nearly) the best for the model
+        assert np.all(f >= best - 0.1)
+
+
+def test_prediction_focus_beats_nfoursid_where_simulation_focus_did_not():
+    """Seed 5 at Q = 0.01 I: the simulation-focus model predicts 0.2 points below nfoursid
+    on its first output; refined for prediction it is at or above nfoursid on both, and
+    within 0.05 points of the true predictor (measured: 93.43 / 93.03 against nfoursid's
+    93.39 / 92.79 and the truth's 93.46 / 93.05)."""
+    p, u, y, k_true = plant_with_process_noise(5, 1e-2)
+    half = len(u) // 2
+    sim = ident.fit(u[:half], y[:half], p.dt, 5, preprocess_options=OFF, estimate_x0=True,
+                    innovation=True)
+    ours, _ = validate_model(sim.model, u[half:], y[half:], options=OFF, x0="estimate",
+                             horizon=1)
+    theirs = fit_percent(y[half:], nfoursid_one_step(u, y, half, 5, 20))
+    best = fit_percent(y[half:], predict(p.ss, k_true, u, y, 1)[half:])
+    focused = prediction_focus_one_step(u, y, half, p.dt)
+    assert ours.fit_percent[0] < theirs[0]  # the case the focus is for
+    assert np.all(focused >= theirs), (focused, theirs)
+    assert np.all(focused >= best - 0.05), (focused, best)
+
+
+def test_focus_simulation_is_the_orse_model():
+    p, u, y, _ = plant_with_process_noise(2, 1e-3)
+    default = ident.fit(u, y, p.dt, 5, preprocess_options=OFF, innovation=True)
+    sim = ident.fit(u, y, p.dt, 5, preprocess_options=OFF, innovation=True,
+                    focus="simulation")
+    # ORSE's own model (OFF: no scaling), as fit wrote it before the focus existed
+    orse_model = orse(u, y, 5).modal.to_real()
+    for res in (default, sim):
+        assert "focus" not in res.model.source and res.y_hat is None
+        for got, want in zip((res.model.A, res.model.B, res.model.C, res.model.D), orse_model,
+                             strict=True):
+            assert np.array_equal(got, want)
+    assert np.array_equal(sim.model.K, default.model.K)
+    assert np.array_equal(sim.fit_percent, default.fit_percent)
+    pred = ident.fit(u, y, p.dt, 5, preprocess_options=OFF, focus="prediction")
+    assert not np.allclose(pred.model.A, sim.model.A)
+    # the stored model's simulation is what the fit table reports
+    assert np.allclose(pred.validation.y_hat, ident.simulate(pred.model, u))
+    with pytest.raises(DataError, match="`focus`") as err:
+        ident.fit(u, y, p.dt, 5, focus="predict")
+    assert err.value.parameter == "focus"
+
+
+def test_fit_focus_prediction_on_the_command_line(capsys, tmp_path):
+    p, u, y, _ = plant_with_process_noise(1, 1e-2, n=2000)
+    data = tmp_path / "d.npz"
+    np.savez(data, u=u, y=y, dt=p.dt)
+    sim_path, pred_path = tmp_path / "s.json", tmp_path / "p.json"
+    sim = run_json(capsys, ["fit", data, "--order", 5, "--no-uncertainty", "--out", sim_path,
+                            "--json"])
+    pred = run_json(capsys, ["fit", data, "--order", 5, "--no-uncertainty", "--focus",
+                             "prediction", "--out", pred_path, "--json"])
+    assert sim["focus"] == "simulation" and pred["focus"] == "prediction"
+    assert pred["innovation"]["predictor_radius"] < 1
+    stored = json.loads(pred_path.read_text())
+    assert stored["source"]["focus"] == "prediction"
+    assert stored["source"]["prediction_refinement"]["refined"] is True
+    # the modes table follows from the refined model
+    modes = run_json(capsys, ["modes", pred_path, "--data", data, "--no-uncertainty",
+                              "--json"])["modes"]
+    assert [m["freq_hz"] for m in modes] == pytest.approx([m["freq_hz"] for m in pred["modes"]])
+    one = [run_json(capsys, ["validate", path, "--data", data, "--horizon", 1, "--json"])
+           for path in (sim_path, pred_path)]
+    assert one[1]["delta_mean"] < one[0]["delta_mean"]
+    # an older reader: the refined model loads without the new provenance
+    del stored["source"]["focus"], stored["source"]["prediction_refinement"]
+    assert np.allclose(Model.from_dict(stored).A, load_model(pred_path).A)
+    capsys.readouterr()
+    assert main(["fit", str(data), "--order", "5", "--focus", "predict"]) == 2
+    err = capsys.readouterr().err
+    assert "--focus" in err and err.count("\n") == 1
+    assert main(["fit", str(data), "--order", "5", "--focus", "prediction",
+                 "--no-innovation"]) == 2
+    err = capsys.readouterr().err
+    assert "--focus prediction" in err and err.count("\n") == 1
 
 
 def test_gain_of_a_known_innovation_model_and_the_horizons():
