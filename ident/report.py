@@ -89,6 +89,10 @@ def fit_text(res: FitResult, data: Dataset) -> str:
     extras = [what for what, on in (("D estimated", src.get("estimate_d")),
                                     ("initial state estimated", src.get("estimate_x0"))) if on]
     prep = res.prep.options.preset if res.prep.options.enabled else "none"
+    refined = src.get("prediction_refinement")
+    if refined is not None:
+        extras.append("focus prediction: refined for one-step prediction" if refined["refined"]
+                      else "focus prediction: no refinement improved ORSE's model (kept)")
     lines = [f"ORSE model: order {res.order}, block rows {res.block_rows}, {_window(data)}",
              f"sample rate {1 / data.dt:g} Hz; preprocessing {prep}"
              + "".join(f"; {e}" for e in extras),

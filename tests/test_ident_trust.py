@@ -15,12 +15,13 @@ from ident_plants import add_noise, modal_plant, random_input
 
 import ident
 from ident.cli import main
-from ident.errors import DataError, ModelFileError
+from ident.errors import DataError, ModelFileError, OrderError
 from ident.frf import h1_estimate
 from ident.innovation import innovation_model, predict
 from ident.modal import freq_damping
 from ident.model_file import Model, load_model, save_model
 from ident.orse import orse
+from ident.pem import refine_for_prediction
 from ident.uncertainty import segment_spread
 from ident.validate import fit_percent
 from ident.workflow import validate_model
@@ -325,10 +326,11 @@ def test_one_step_with_process_noise_as_good_as_nfoursid():
 def test_one_step_with_process_noise_many_cases():
     """Six seeds at two process-noise levels. Measured (fit percent, mean of both outputs):
     flexrig at or above nfoursid on 8 of the 10 cases nfoursid's filter can run (its
-    filter fails on the other two), 0.08 and 0.22 points below it on one output in two
-    (seeds 3 and 5 at Q = 0.01 I). flexrig's gain is not what limits it: a gain fitted
-    on the validation half itself gains at most 0.07 points; the rest is ORSE's
-    deterministic part (A, B, C estimated for simulation, not for prediction). With
+    filter fails on the other two), 0.07 and 0.20 points below it on one output in two
+    (seeds 3 and 5 at Q = 0.01 I; 0.08 and 0.22 when the predictor started from the
+    simulation's initial state instead of its own). flexrig's gain is not what limits
+    it: a gain fitted on the validation half itself gains at most 0.07 points; the rest is
+    ORSE's deterministic part (A, B, C estimated for simulation, not for prediction). With
     focus prediction (A, B, C, K refined together for one-step prediction) flexrig is at
     or above nfoursid on every output of every comparable case, and within 0.06 points of
     the true predictor."""
@@ -391,6 +393,12 @@ def test_focus_simulation_is_the_orse_model():
     with pytest.raises(DataError, match="`focus`") as err:
         ident.fit(u, y, p.dt, 5, focus="predict")
     assert err.value.parameter == "focus"
+    # too many parameters for the refinement: refused, naming the parameter
+    n = 30
+    with pytest.raises(OrderError, match="`focus`.*at most 160") as err:
+        refine_for_prediction(np.eye(n) * 0.5, np.ones((n, 1)), np.ones((2, n)),
+                              np.zeros((2, 1)), np.zeros((n, 2)), u, y)
+    assert err.value.parameter == "focus"
 
 
 def test_fit_focus_prediction_on_the_command_line(capsys, tmp_path):
@@ -418,6 +426,8 @@ def test_fit_focus_prediction_on_the_command_line(capsys, tmp_path):
     del stored["source"]["focus"], stored["source"]["prediction_refinement"]
     assert np.allclose(Model.from_dict(stored).A, load_model(pred_path).A)
     capsys.readouterr()
+    assert main(["fit", str(data), "--order", "5", "--focus", "prediction"]) == 0
+    assert "focus prediction: refined for one-step prediction" in capsys.readouterr().out
     assert main(["fit", str(data), "--order", "5", "--focus", "predict"]) == 2
     err = capsys.readouterr().err
     assert "--focus" in err and err.count("\n") == 1
