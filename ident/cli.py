@@ -3,7 +3,7 @@
 ::
 
     ident fit FILE --order N [--block-rows Q] [--x0 zero|estimate] [--feedthrough]
-              [--out MODEL.json] [--json]
+              [--focus simulation|prediction] [--out MODEL.json] [--json]
     ident sweep FILE --orders 13-20 [--block-rows Q|5n] [--json]
     ident svd FILE [--block-rows Q] [--count 50] [--plot PNG] [--json]
     ident stabilization FILE --orders 4-40 [--block-rows Q] [--plot PNG] [--json] [--stream]

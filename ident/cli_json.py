@@ -23,7 +23,7 @@ Examples
 >>> obj = fit_json(ident.fit(u, y, dt=0.01, order=1,
 ...                          preprocess_options=ident.PreprocessOptions.off()))
 >>> sorted(obj)
-['block_rows', 'delta', 'delta_mean', 'innovation', 'modes', 'n_real', 'order', \
+['block_rows', 'delta', 'delta_mean', 'focus', 'innovation', 'modes', 'n_real', 'order', \
 'samples', 'singular_values', 'stable']
 >>> obj["modes"][0]["label"], round(obj["modes"][0]["lambda_re"], 6)
 ('1', 0.9)

@@ -32,6 +32,9 @@ MAX_PARAMETERS = 160
 MAX_SAMPLES = 6000
 #: predictions before this sample are not compared when the initial state is not estimated
 BURN_IN = 20
+#: residual evaluations (about one per iteration; the finite-difference Jacobian's ``p``
+#: more are not counted): the process-noise test cases converge within 35
+MAX_EVALUATIONS = 100
 #: ``least_squares`` tolerances (ftol, xtol, gtol)
 TOL = 1e-10
 
@@ -104,7 +107,8 @@ def refine_for_prediction(a, b, c, d, k, u, y, *, x0=None, estimate_d: bool = Fa
     estimate_d : bool
         Refine ``D`` too (kept otherwise).
     max_evaluations : int, optional
-        Residual evaluations allowed (``40 (p + 1)`` by default for ``p`` parameters).
+        Residual evaluations allowed, besides the Jacobian's (:data:`MAX_EVALUATIONS` by
+        default).
 
     Returns
     -------
@@ -189,7 +193,7 @@ def refine_for_prediction(a, b, c, d, k, u, y, *, x0=None, estimate_d: bool = Fa
                       cost0, cost0, 1, False)
     if not np.all(np.isfinite(theta0)) or _radius(a - k @ c) >= 1:
         return keep
-    budget = max_evaluations or 40 * (p + 1)
+    budget = max_evaluations or MAX_EVALUATIONS
     try:
         sol = scipy.optimize.least_squares(residual, theta0, method="trf", x_scale="jac",
                                            ftol=TOL, xtol=TOL, gtol=TOL,

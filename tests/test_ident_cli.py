@@ -13,7 +13,7 @@ from ident.cli import main
 from ident.model_file import load_model
 
 FIT_KEYS = ["order", "block_rows", "samples", "delta", "delta_mean", "stable", "n_real",
-            "singular_values", "modes", "innovation"]
+            "singular_values", "modes", "innovation", "focus"]
 MODE_KEYS = ["label", "lambda_re", "lambda_im", "abs", "freq_hz", "zeta", "freq_std",
              "zeta_std"]
 PNG = b"\x89PNG\r\n\x1a\n"
