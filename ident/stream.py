@@ -26,14 +26,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import DataError, ModelFileError, OrderError
+from .errors import DataError, OrderError
 from .hankel import HankelProducts, _split, products_from_edges
 from .lstsq import InputFit, solve_input_matrices
-from .modal import ModalForm, modal_decomposition
+from .modal import ModalForm
 from .moments import Chunks, moments_from_chunks, reblock
 from .preprocess import PreprocessOptions, rest_length
-from .orse import (N_SINGULAR_VALUES, check_order, default_block_rows, leading_eig, reduced_r,
-                   shift_invariance)
+from .orse import (N_SINGULAR_VALUES, _range_space, check_order, default_block_rows,
+                   leading_eig, reduced_r)
 
 __all__ = ["StreamFit", "fit_stream", "preprocessed", "reblock", "stabilization_stream",
            "sweep_stream"]
@@ -325,17 +325,7 @@ def _realise_many(vectors, svs, orders, q, m, r, dt, stats, estimate_d, estimate
                   ) -> list[StreamFit]:
     """The streamed ORSE model of each order, their least squares solved together (one
     more pass over the record for all their poles, :func:`ident.lstsq.solve_input_matrices`)."""
-    parts = []
-    for order in orders:
-        obs = vectors[:, :order]
-        c = obs[:m].copy()
-        a = shift_invariance(obs, m)
-        try:
-            modal, psi = modal_decomposition(a, np.zeros((order, r)), c, None, dt)
-        except ModelFileError:
-            raise DataError(f"the order-{order} ORSE model has a defective A (no modal form); "
-                            "try another order") from None
-        parts.append((order, a, c, modal, psi))
+    parts = [(order, *_range_space(vectors, order, m, r, dt)) for order in orders]
     fits = solve_input_matrices([p[3] for p in parts], None, None, estimate_d=estimate_d,
                                 estimate_x0=estimate_x0, stats=stats)
     out = []
