@@ -415,6 +415,52 @@ def _atom_sums(atoms, mo, group=None):
     return plain, conj, sy
 
 
+def mode_energies(modal: ModalForm, mo) -> np.ndarray:
+    """``sum_k y_i(k)_o^2`` of every mode's response to the record's input, from statistics.
+
+    Parameters
+    ----------
+    modal : ModalForm
+    mo : ident.moments.Moments
+        The record's statistics (its input drives the modes, from rest).
+
+    Returns
+    -------
+    ndarray, shape (modes, m)
+        Row ``i`` for ``modal.modes[i]``: a pair's real response ``2 Re(c_hat eta)``
+        (eq 24), a real mode's ``c_hat eta`` (eq 25), ``eta`` the mode driven by
+        ``B_hat u`` from rest, as :func:`ident.ranking.mrm` simulates them.
+
+    Notes
+    -----
+    With ``eta = sum_s b_s h_s`` (``h_s`` the pole's filter of input ``s``, an atom of
+    :func:`_atom_sums`), ``sum (2 Re c eta)^2 = 2 Re(c^2 sum eta^2) + 2 |c|^2 sum |eta|^2``:
+    one evaluation of the statistics for every pole, no signal formed.
+    """
+    r = mo.r
+    atoms, group = [], []
+    for g, mode in enumerate(modal.modes):
+        lam = complex(modal.lam[mode.index[0]])
+        lam = lam if mode.is_pair else lam.real
+        for s in range(r):
+            atoms.append(("h", lam, s))
+            group.append(g)
+    plain, conj, _ = _atom_sums(atoms, mo, np.array(group))
+    out = np.zeros((len(modal.modes), modal.m))
+    for g, mode in enumerate(modal.modes):
+        i = mode.index[0]
+        sl = slice(g * r, (g + 1) * r)
+        b = np.asarray(modal.B[i], dtype=complex)
+        c = np.asarray(modal.C[:, i], dtype=complex)
+        sq = b @ plain[sl, sl] @ b  # sum eta^2
+        ab = (b @ conj[sl, sl] @ np.conj(b)).real  # sum |eta|^2
+        if mode.is_pair:
+            out[g] = 2.0 * (c * c * sq).real + 2.0 * np.abs(c) ** 2 * ab
+        else:
+            out[g] = c.real ** 2 * sq.real
+    return np.maximum(out, 0.0)
+
+
 def _g_h(lams, lb, fb, p, lam_k, src, last_u):
     """``S(g_lam, h_mu)`` for every row ``lam`` and column ``mu`` (``mu`` as given)."""
     k_pow = lam_k[:, None]

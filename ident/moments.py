@@ -147,6 +147,11 @@ class Moments:
     layout: dict = field(repr=False)
     #: the pieces already cut into blocks (records held in memory: no re-blocking per order)
     blocked: list | None = field(default=None, repr=False, compare=False)
+    #: ``sum_b u_b u_b^T`` over the record's blocks (the last zero-padded), shape (r, L, r, L)
+    block_uu: np.ndarray | None = field(default=None, repr=False, compare=False)
+    #: :meth:`evaluate`'s rows already computed, by ``(pole, with_free)`` (a pass saved
+    #: when a later step asks for the same poles: the ranking after the fit)
+    memo: dict = field(default_factory=dict, repr=False, compare=False)
 
     def _pieces(self):
         """``(u blocks, y blocks)`` of every piece, shapes (r, nb, L) and (m, nb, L)."""
@@ -170,9 +175,28 @@ class Moments:
         Columns (:attr:`layout`): ``ruu[s, t]`` = ``sum_k h(lam, s)(k) u_t(k)``,
         ``ruy[s, c]`` = ``sum_k h(lam, s)(k) y_c(k)``, ``last[s]`` = ``h(lam, s)(K - 1)``
         and, ``with_free``, ``u[t]`` = ``sum_k lam^k u_t(k)``, ``y[c]`` = ``sum_k lam^k
-        y_c(k)``.
+        y_c(k)``. Poles evaluated before (:attr:`memo`) are not summed again.
         """
         lams = np.asarray(lams, dtype=complex).ravel()
+        width = self.layout["y"].stop if with_free else self.layout["last"].stop
+        rows: list = []
+        for z in lams.tolist():
+            row = self.memo.get((z, with_free))
+            if row is None and not with_free:
+                row = self.memo.get((z, True))
+            rows.append(None if row is None else row[:width])
+        todo = [i for i, row in enumerate(rows) if row is None]
+        if todo:
+            fresh = self._evaluate(lams[todo], with_free)
+            for i, row in zip(todo, fresh, strict=True):
+                self.memo[(complex(lams[i]), with_free)] = row
+                rows[i] = row
+        if not rows:
+            return np.zeros((0, width), complex)
+        return np.vstack(rows)
+
+    def _evaluate(self, lams: np.ndarray, with_free: bool) -> np.ndarray:
+        """:meth:`evaluate` without the memo: one pass over the record."""
         p, r, m, span = lams.shape[0], self.r, self.m, BLOCK
         t = np.arange(span)
         with np.errstate(over="ignore", under="ignore", invalid="ignore"):
@@ -239,41 +263,115 @@ class Moments:
         return np.hstack(cols)
 
     def direct_sum(self, a: tuple, b: tuple, conj: bool) -> complex:
-        """``sum_k A(k) B(k)`` (``conj B`` when asked) of two atoms from their samples."""
+        """``sum_k A(k) B(k)`` (``conj B`` when asked) of two atoms, without the relations."""
         return self.direct_sums([(a, b, conj)])[0]
 
     def direct_sums(self, requests: list[tuple[tuple, tuple, bool]]) -> list[complex]:
-        """:meth:`direct_sum` of several ``(a, b, conj)`` in one pass over the record
-        (each atom's signal formed once per piece, real for a real pole)."""
-        from .simulate import first_order
+        """:meth:`direct_sum` of several ``(a, b, conj)`` in one pass over the record.
 
-        totals = [0.0 + 0.0j] * len(requests)
+        No Stein relation, so nothing cancels near the unit circle, and no atom's signal
+        is formed: in block ``b`` every atom is ``x_b(t) = A_b lam^t + (K u_b)(t)``, with
+        ``A_b`` its state at the block's start (the filter's value ``h(bL)``, the free
+        response ``lam^(bL)``, 0 for an input) and ``K`` a fixed ``L x L`` matrix
+        (``lam^(t-1-j)`` below the diagonal, 0, the identity). A pair's sum over the
+        blocks is then
+
+            e(lam mu) sum_b A_b B_b + w_ab . sum_b A_b u_b + w_ba . sum_b B_b u_b
+            + <K_a^T K_b, sum_b u_b u_b^T>,
+
+        with ``e(z) = sum_t z^t`` and ``w_ab = K_b^T lam^t``: per pair a few sums over the
+        blocks (the states come from the block recursion of :meth:`evaluate`) and the
+        record's block Gram :attr:`block_uu`, gathered in the first pass. Only a partial
+        last block is summed sample by sample.
+        """
+        out = np.zeros(len(requests), complex)
         if not requests:
-            return totals
-        atoms = list(dict.fromkeys(atom for a, b, _ in requests for atom in (a, b)))
-        offset = 0
-        states: dict[tuple, complex] = {}
-        for uc, _ in self.chunks():
-            k = uc.shape[0]
-            signals = {}
-            for atom in atoms:
-                kind, lam, s = atom
-                real = lam is not None and complex(lam).imag == 0
-                pole = float(np.real(lam)) if real else lam
-                if kind == "h":
-                    x = first_order(pole, uc[:, s], states.get(atom, 0.0))
-                    nxt = pole * x[-1] + uc[-1, s]  # h at the next piece's start
-                    states[atom] = float(nxt) if real else complex(nxt)
-                elif kind == "g":
-                    x = np.power(pole, offset + np.arange(k))
-                else:
-                    x = uc[:, s]
-                signals[atom] = x
-            for i, (a, b, conj) in enumerate(requests):
-                other = np.conj(signals[b]) if conj else signals[b]
-                totals[i] += complex(np.dot(signals[a], other))
-            offset += k
-        return totals
+            return []
+        pairs = []
+        for a, b, conj in requests:
+            if conj and b[1] is not None:  # the input is real: conj h_mu = h_conj(mu)
+                b = (b[0], complex(np.conj(complex(b[1]))), b[2])
+            pairs.append((a, b))
+        atoms = list(dict.fromkeys(x for pair in pairs for x in pair))
+        where = {atom: i for i, atom in enumerate(atoms)}
+        ia = np.array([where[a] for a, _ in pairs])
+        ib = np.array([where[b] for _, b in pairs])
+        kinds = np.array([a[0] for a in atoms])
+        lams = np.array([complex(a[1]) if a[1] is not None else 0.0 for a in atoms])
+        src = np.array([a[2] if a[2] is not None else 0 for a in atoms])
+        n_atoms, r, span = len(atoms), self.r, BLOCK
+        t = np.arange(span)
+        with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+            powers = np.power(lams[None, :], t[:, None])  # (L, atoms): lam^t
+            step = np.power(lams, span)
+        is_h, is_g = kinds == "h", kinds == "g"
+        h_idx = np.flatnonzero(is_h)
+        g_idx = np.flatnonzero(is_g)
+        n_total = -(-self.n_samples // span)
+        tail = self.n_samples - (n_total - 1) * span  # samples in the last block, 1..L
+        state = np.zeros(h_idx.size, complex)
+        start_pow = np.ones(g_idx.size, complex)
+        ab = np.zeros(len(pairs), complex)  # sum_b A_b B_b over the whole blocks
+        v = np.zeros((n_atoms, r, span), complex)  # sum_b A_b u_b over the whole blocks
+        gram = self.block_uu.copy()  # (r, L, r, L), whole blocks only once the last is out
+        mats = _block_kernels(kinds, powers)  # (atoms, L, L): K
+        seen = 0
+        for ub, _ in self._pieces():
+            nb = ub.shape[1]
+            lead = np.zeros((n_atoms, nb), complex)
+            if h_idx.size:
+                rev = np.empty((nb, h_idx.size), complex)
+                for s in np.unique(src[h_idx]):
+                    cols = np.flatnonzero(src[h_idx] == s)
+                    back = powers[::-1][:, h_idx[cols]]
+                    rev[:, cols] = ub[s] @ back.real + 1j * (ub[s] @ back.imag)
+                with np.errstate(over="ignore", invalid="ignore"):
+                    starts = _block_recursion(step[h_idx], rev, state)  # (nb, atoms h)
+                    state = step[h_idx] * starts[-1] + rev[-1]
+                lead[h_idx] = starts.T
+            if g_idx.size:
+                with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+                    lead[g_idx] = (start_pow[:, None]
+                                   * np.power(step[g_idx][:, None], np.arange(nb)[None, :]))
+                    start_pow = start_pow * np.power(step[g_idx], nb)
+            seen += nb
+            whole = nb - 1 if (seen == n_total and tail < span) else nb
+            with np.errstate(over="ignore", invalid="ignore"):
+                ab += np.einsum("ib,ib->i", lead[ia, :whole], lead[ib, :whole])
+                for s in range(r):
+                    part = ub[s, :whole]
+                    v[:, s] += lead[:, :whole].real @ part + 1j * (lead[:, :whole].imag @ part)
+            if whole < nb:  # the partial last block, sample by sample
+                last_u = ub[:, -1, :]
+                gram -= np.einsum("sj,tk->sjtk", last_u, last_u)
+                x = lead[:, -1][:, None] * powers.T  # (atoms, L): A lam^t
+                x = x + np.matmul(mats, last_u[src][:, :, None])[:, :, 0]
+                out += np.einsum("it,it->i", x[ia, :tail], x[ib, :tail])
+        with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+            e = np.sum(powers[:, ia] * powers[:, ib], axis=0)
+            w_ab = np.matmul(powers[:, ia].T[:, None, :], mats[ib])[:, 0]  # K_b^T lam_a^t
+            w_ba = np.matmul(powers[:, ib].T[:, None, :], mats[ia])[:, 0]
+            # <K_a^T K_b, G> = sum (K_a G) * K_b
+            kg = np.matmul(mats[ia], gram[src[ia], :, src[ib], :])
+            out += (e * ab + np.einsum("ij,ij->i", w_ab, v[ia, src[ib]])
+                    + np.einsum("ij,ij->i", w_ba, v[ib, src[ia]])
+                    + np.einsum("itk,itk->i", kg, mats[ib]))
+        return [complex(x) for x in out]
+
+
+def _block_kernels(kinds: np.ndarray, powers: np.ndarray) -> np.ndarray:
+    """Each atom's ``K`` (atoms, L, L) of :meth:`Moments.direct_sums`: ``(K u_b)(t)`` is
+    the block's own input's share of the atom at sample ``t`` of the block."""
+    span = powers.shape[0]
+    i = np.arange(span)[:, None]
+    j = np.arange(span)[None, :]
+    below = j < i
+    expo = np.where(below, i - 1 - j, 0)
+    mats = np.zeros((len(kinds), span, span), complex)
+    h = np.flatnonzero(kinds == "h")
+    mats[h] = np.where(below[None], powers[expo][:, :, h].transpose(2, 0, 1), 0.0)
+    mats[kinds == "u"] = np.eye(span)
+    return mats
 
 
 def _gemm(xb: np.ndarray, mat: np.ndarray, p: int) -> np.ndarray:
@@ -295,6 +393,14 @@ def _block_recursion(step: np.ndarray, drive: np.ndarray, start: np.ndarray) -> 
     one after the other.
     """
     nb, p = drive.shape
+    if nb <= GROUP:  # a short record: the recursion itself, every pole at once
+        out = np.empty((nb, p), complex)
+        s = np.asarray(start, dtype=complex)
+        with np.errstate(over="ignore", invalid="ignore"):
+            for b in range(nb):
+                out[b] = s
+                s = step * s + drive[b]
+        return out
     n_groups = -(-nb // GROUP)
     padded = np.zeros((n_groups * GROUP, p), complex)
     padded[:nb] = drive
@@ -303,8 +409,8 @@ def _block_recursion(step: np.ndarray, drive: np.ndarray, start: np.ndarray) -> 
     j = np.arange(GROUP)[None, :]
     with np.errstate(over="ignore", under="ignore", invalid="ignore"):
         expo = np.where(j < i, i - 1 - j, 0)
-        tri = np.where((j < i)[None], np.power(step[:, None, None], expo[None]), 0.0)  # (p,G+1,G)
         lead = np.power(step[:, None], np.arange(GROUP + 1)[None, :])  # (p, G+1)
+        tri = np.where((j < i)[None], lead[:, expo], 0.0)  # (p, G+1, G): step^(i-1-j)
     with np.errstate(over="ignore", invalid="ignore"):  # a growing pole: inf, caught later
         partial = tri @ grouped  # (p, G+1, groups): sum_{j<i} step^(i-1-j) drive_(g, j)
     starts = np.empty((p, n_groups), complex)
@@ -334,7 +440,7 @@ def moments_from_chunks(chunks: Chunks,
     """
     kept = [] if keep_blocks else None
     total = 0
-    uu = uy = yy = ysum = within_uu = within_uy = shift = last_u = None
+    uu = uy = yy = ysum = within_uu = within_uy = shift = last_u = block_uu = None
     for uc, yc in chunks():
         uc = np.asarray(uc, dtype=float)
         yc = np.asarray(yc, dtype=float)
@@ -343,6 +449,7 @@ def moments_from_chunks(chunks: Chunks,
             uu, uy = np.zeros((r, r)), np.zeros((r, m))
             yy, ysum = np.zeros(m), np.zeros(m)
             within_uu, within_uy = np.zeros((BLOCK, r, r)), np.zeros((BLOCK, r, m))
+            block_uu = np.zeros((r, BLOCK, r, BLOCK))
             shift = yc[0].copy()  # centred sums about the first sample (no cancellation)
             ysq = np.zeros(m)
         if uc.shape[0] == 0:
@@ -362,6 +469,7 @@ def moments_from_chunks(chunks: Chunks,
         left = ub.transpose(1, 0, 2).reshape(nb, r * BLOCK)
         right = np.concatenate([ub, yb]).transpose(1, 0, 2).reshape(nb, (r + m) * BLOCK)
         prod = (left.T @ right).reshape(r, BLOCK, r + m, BLOCK)  # [s, j, c, j']
+        block_uu += prod[:, :, :r, :]
         for lag in range(1, BLOCK):
             diag = prod.diagonal(offset=lag, axis1=1, axis2=3).sum(axis=-1)  # (r, r + m)
             within_uu[lag] += diag[:, :r]
@@ -372,7 +480,7 @@ def moments_from_chunks(chunks: Chunks,
         raise ValueError("the record is empty")
     centred = ysq - ysum * ysum / total
     return Moments(total, uu, uy, yy, np.maximum(centred, 0.0), last_u, within_uu, within_uy,
-                   chunks, _layout(uu.shape[0], uy.shape[1]), kept)
+                   chunks, _layout(uu.shape[0], uy.shape[1]), kept, block_uu)
 
 
 def moments(u: np.ndarray, y: np.ndarray) -> Moments:

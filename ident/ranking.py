@@ -57,35 +57,91 @@ def mrm(modal: ModalForm, u: np.ndarray, output_scale: Sequence[float] | None = 
     [0.995, 1.998]
     """
     modal = _scaled(modal, output_scale)
+    u = _checked_input(modal, u)
+    return np.array([_mode_mrm(modal, mode, u) for mode in modal.modes])
+
+
+def _checked_input(modal: ModalForm, u: np.ndarray) -> np.ndarray:
     u = np.asarray(u, dtype=float)
     u = u[:, None] if u.ndim == 1 else u
     if u.ndim != 2 or u.shape[1] != modal.r:  # the same refusal as the simulation
         next(mode_responses(modal, u), None)
+    return u
+
+
+def _mode_mrm(modal: ModalForm, mode, u: np.ndarray) -> float:
+    """One mode's MRM (eq 26) from its simulated response."""
     n = u.shape[0]
     ones = np.ones(min(n, _MRM_BLOCK))
-    out = []
-    for mode in modal.modes:
-        i = mode.index[0]
-        if mode.is_pair:
-            eta = np.ascontiguousarray(first_order(modal.lam[i], u @ modal.B[i]),
-                                       dtype=complex)
-            # 2 Re(c eta) for every output at once: [Re eta, Im eta] (K, 2) - the complex
-            # array's own memory, no copy - times (2, m)
-            parts = eta.view(np.float64).reshape(n, 2)
-            weights = np.vstack([2.0 * modal.C[:, i].real, -2.0 * modal.C[:, i].imag])
-        else:
-            parts = first_order(modal.lam[i].real, u @ modal.B[i].real)[:, None]
-            weights = modal.C[:, i].real[None, :]
-        total = np.zeros(modal.m)
-        with np.errstate(over="ignore", invalid="ignore"):  # a growing mode: inf
-            # in blocks that stay in cache: the response, its magnitude and its sum along
-            # the record (one product: numpy's first-axis sum is slow)
-            for a in range(0, n, _MRM_BLOCK):
-                resp = parts[a:a + _MRM_BLOCK] @ weights  # (block, m)
-                np.abs(resp, out=resp)
-                total += ones[:resp.shape[0]] @ resp
-        out.append(float(np.max(total)) / n)
-    return np.array(out)
+    i = mode.index[0]
+    if mode.is_pair:
+        eta = np.ascontiguousarray(first_order(modal.lam[i], u @ modal.B[i]), dtype=complex)
+        # 2 Re(c eta) for every output at once: [Re eta, Im eta] (K, 2) - the complex
+        # array's own memory, no copy - times (2, m)
+        parts = eta.view(np.float64).reshape(n, 2)
+        weights = np.vstack([2.0 * modal.C[:, i].real, -2.0 * modal.C[:, i].imag])
+    else:
+        parts = first_order(modal.lam[i].real, u @ modal.B[i].real)[:, None]
+        weights = modal.C[:, i].real[None, :]
+    total = np.zeros(modal.m)
+    with np.errstate(over="ignore", invalid="ignore"):  # a growing mode: inf
+        # in blocks that stay in cache: the response, its magnitude and its sum along
+        # the record (one product: numpy's first-axis sum is slow)
+        for a in range(0, n, _MRM_BLOCK):
+            resp = parts[a:a + _MRM_BLOCK] @ weights  # (block, m)
+            np.abs(resp, out=resp)
+            total += ones[:resp.shape[0]] @ resp
+    return float(np.max(total)) / n
+
+
+def mrm_top(modal: ModalForm, u: np.ndarray, wanted: Sequence[int], stats
+            ) -> tuple[np.ndarray, float]:
+    """The MRMs (eq 26) of the modes ``wanted`` (indices into ``modal.modes``) and the
+    largest MRM of all the modes, simulating as few modes as it can.
+
+    Parameters
+    ----------
+    modal : ModalForm
+    u : ndarray, shape (K, r)
+        The actual input.
+    wanted : sequence of int
+        Modes whose MRM is returned.
+    stats : ident.moments.Moments
+        Statistics of a record with this input (:func:`ident.moments.moments`).
+
+    Returns
+    -------
+    values : ndarray, shape (len(wanted),)
+        Equal to ``mrm(modal, u)[wanted]``.
+    top : float
+        Equal to ``mrm(modal, u).max()``.
+
+    Notes
+    -----
+    A mean absolute value is at most the root mean square, so each mode's MRM is at
+    most ``max_o sqrt(sum_k y_o^2 / K)``, and those energies come from the statistics
+    without a simulation (:func:`ident.lstsq.mode_energies`). The modes are simulated
+    in falling order of that bound until the next bound cannot beat the largest MRM
+    found: the result is the full ranking's maximum, not an estimate.
+    """
+    from .lstsq import mode_energies
+
+    u = _checked_input(modal, u)
+    n = u.shape[0]
+    with np.errstate(all="ignore"):
+        bound = np.sqrt(np.max(mode_energies(modal, stats), axis=1) / n)
+    bound = np.where(np.isfinite(bound), bound * (1.0 + 1e-6) + 1e-300, np.inf)
+    known: dict[int, float] = {}
+    for i in wanted:
+        known[int(i)] = _mode_mrm(modal, modal.modes[int(i)], u)
+    top = max(known.values(), default=0.0)
+    for i in np.argsort(-bound, kind="stable"):
+        if bound[i] <= top:
+            break
+        if int(i) not in known:
+            known[int(i)] = _mode_mrm(modal, modal.modes[int(i)], u)
+            top = max(top, known[int(i)])
+    return np.array([known[int(i)] for i in wanted]), float(top)
 
 
 #: samples per block of :func:`mrm`'s sums (a block's response fits in the cache)

@@ -257,7 +257,7 @@ def _cluster_shares(grouped: Clustering, u, y, vectors, q, sv, dt, fraction
     and the smallest share kept there."""
     from .moments import moments
     from .orse import _realise_many
-    from .ranking import mrm
+    from .ranking import mrm_top
     from .validate import prediction_error
 
     by_order: dict[int, list[int]] = {}
@@ -276,13 +276,17 @@ def _cluster_shares(grouped: Clustering, u, y, vectors, q, sv, dt, fraction
                 limit = significance_share(_mean_delta(fit, y, prediction_error))
         else:
             limit = float(fraction)
-        values = mrm(modal, u)
-        top = float(values.max()) if values.size and values.max() > 0 else 1.0
+        nearest = []
         for i in members:
             lam = next(mb.lam for mb in grouped.clusters[i].members if mb.order == n)
-            k = int(np.argmin([abs(mo.lam - lam) if mo.lam.imag >= 0 else abs(np.conj(mo.lam) - lam)
-                               for mo in modal.modes]))
-            shares[i] = float(values[k]) / top
+            nearest.append(int(np.argmin([abs(mo.lam - lam) if mo.lam.imag >= 0
+                                          else abs(np.conj(mo.lam) - lam)
+                                          for mo in modal.modes])))
+        # only the members' MRMs and the largest are needed: mrm_top simulates few modes
+        values, top = mrm_top(modal, u, nearest, stats)
+        top = top if top > 0 else 1.0
+        for i, value in zip(members, values, strict=True):
+            shares[i] = float(value) / top
             limits[i] = limit
     return shares, limits
 

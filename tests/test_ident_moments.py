@@ -146,12 +146,20 @@ def test_several_models_solved_together_equal_each_solved_alone(estimate_d, esti
             assert _rel(joint.eta0, alone.eta0) < 1e-10
 
 
-def test_near_unit_sums_batched_in_one_pass_equal_the_signals():
+@pytest.mark.parametrize("n_samples, source", [(3000, "chunks"), (3008, "chunks"),
+                                               (3000, "memory"), (64, "memory"),
+                                               (5, "chunks")])
+def test_near_unit_sums_batched_in_one_pass_equal_the_signals(n_samples, source):
+    """The blocked direct sums (no Stein relation) against the atoms' signals, every kind,
+    plain and conjugated, with and without a partial last block, read in pieces or held."""
     rng = np.random.default_rng(8)
-    u, y = rng.standard_normal((3000, 2)), rng.standard_normal((3000, 1))
-    mo = mom.moments_from_chunks(mom.in_memory(u, y, 640))
+    u, y = rng.standard_normal((n_samples, 2)), rng.standard_normal((n_samples, 1))
+    u[:, 1] += 0.3  # a mean: the integrator-like atoms grow
+    mo = (mom.moments_from_chunks(mom.in_memory(u, y, 640)) if source == "chunks"
+          else mom.moments(u, y))
     atoms = [("h", 1.0 - 1e-9 + 0j, 0), ("h", 0.999 + 0.04j, 1), ("g", 0.99 + 0.0j, None),
-             ("u", None, 1)]
+             ("u", None, 1), ("h", 1.0 + 2e-9 + 0j, 1), ("h", np.exp(0.3j), 0),
+             ("g", 0.9995 * np.exp(-0.2j), None)]
     requests = [(a, b, conj) for a in atoms for b in atoms for conj in (False, True)]
     batched = mo.direct_sums(requests)
 
@@ -160,10 +168,69 @@ def test_near_unit_sums_batched_in_one_pass_equal_the_signals():
         if kind == "h":
             return first_order(lam, u[:, s])
         if kind == "g":
-            return np.power(lam, np.arange(3000))
+            return np.power(lam, np.arange(n_samples))
         return u[:, s]
 
     for (a, b, conj), value in zip(requests, batched, strict=True):
         other = np.conj(signal(b)) if conj else signal(b)
         expected = complex(np.sum(signal(a) * other))
         assert abs(value - expected) <= 1e-12 * max(abs(expected), 1.0)
+
+
+@pytest.mark.parametrize("name", list(PLANTS))
+def test_mode_energies_equal_the_simulated_responses(name):
+    """Each mode's output energy from the statistics against its simulated response."""
+    from ident.lstsq import mode_energies
+    from ident.simulate import mode_responses
+
+    plant, u, y = _data(PLANTS[name])
+    modal = ident.orse(u, y, plant.order, 30).modal
+    energies = mode_energies(modal, mom.moments(u, y))
+    simulated = np.array([np.sum(resp ** 2, axis=0) for _, resp in mode_responses(modal, u)])
+    assert energies.shape == simulated.shape == (len(modal.modes), y.shape[1])
+    assert np.allclose(energies, simulated, rtol=1e-9, atol=1e-12 * simulated.max())
+
+
+@pytest.mark.parametrize("name", list(PLANTS))
+def test_mrm_top_equals_the_full_ranking(name):
+    """The members' MRMs and the largest MRM equal the full ranking's, whichever modes
+    are asked for (including none), with fewer modes simulated than there are."""
+    from ident import ranking
+
+    plant, u, y = _data(PLANTS[name])
+    modal = ident.orse(u, y, plant.order + 2, 30).modal  # two spurious modes as well
+    stats = mom.moments(u, y)
+    full = ranking.mrm(modal, u)
+    n_modes = len(modal.modes)
+    for wanted in ([], [n_modes - 1], list(range(n_modes))[::2]):
+        values, top = ranking.mrm_top(modal, u, wanted, stats)
+        assert np.allclose(values, full[wanted], rtol=1e-12)
+        assert np.isclose(top, full.max(), rtol=1e-12)
+
+
+def test_mrm_top_simulates_a_growing_mode_and_stops_early():
+    """An unstable mode's energy overflows: it is simulated, never skipped; a mode whose
+    bound cannot beat the largest MRM is not simulated."""
+    from ident import ranking
+    from ident.modal import modal_form
+
+    a = np.diag([0.5, 0.99, 1.002])
+    modal = modal_form(a, np.ones((3, 1)), np.array([[1.0, 0.05, 1e-3]]), None, 0.01)
+    u = random_input(4000, 1, seed=3)
+    stats = mom.moments(u, np.zeros((4000, 1)))
+    calls = []
+    original = ranking._mode_mrm
+
+    def counting(modal_, mode, u_):
+        calls.append(mode.label)
+        return original(modal_, mode, u_)
+
+    ranking._mode_mrm = counting
+    try:
+        values, top = ranking.mrm_top(modal, u, [], stats)
+    finally:
+        ranking._mode_mrm = original
+    full = ranking.mrm(modal, u)
+    assert np.isclose(top, full.max(), rtol=1e-12)
+    growing = next(m.label for m in modal.modes if m.abs > 1)
+    assert growing in calls and len(calls) < len(modal.modes)
