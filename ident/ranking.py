@@ -69,10 +69,14 @@ def _checked_input(modal: ModalForm, u: np.ndarray) -> np.ndarray:
     return u
 
 
-def _mode_mrm(modal: ModalForm, mode, u: np.ndarray) -> float:
-    """One mode's MRM (eq 26) from its simulated response."""
+def _mode_mrm(modal: ModalForm, mode, u: np.ndarray, bounds: np.ndarray | None = None
+              ) -> float:
+    """One mode's MRM (eq 26) from its simulated response.
+
+    ``bounds`` (one per output, at least that output's mean absolute response): the
+    outputs that cannot hold the largest are not summed.
+    """
     n = u.shape[0]
-    ones = np.ones(min(n, _MRM_BLOCK))
     i = mode.index[0]
     if mode.is_pair:
         eta = np.ascontiguousarray(first_order(modal.lam[i], u @ modal.B[i]), dtype=complex)
@@ -83,15 +87,30 @@ def _mode_mrm(modal: ModalForm, mode, u: np.ndarray) -> float:
     else:
         parts = first_order(modal.lam[i].real, u @ modal.B[i].real)[:, None]
         weights = modal.C[:, i].real[None, :]
-    total = np.zeros(modal.m)
+    if bounds is None:
+        return float(np.max(_abs_sums(parts, weights))) / n
+    # the output most likely to hold the largest first; then only those that could beat it
+    first = int(np.argmax(bounds))
+    best = float(_abs_sums(parts, weights[:, [first]])[0]) / n
+    rest = [o for o in range(modal.m) if o != first and not bounds[o] <= best]
+    if rest:
+        best = max(best, float(np.max(_abs_sums(parts, weights[:, rest]))) / n)
+    return best
+
+
+def _abs_sums(parts: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """``sum_k |parts(k) @ weights|`` per column of ``weights``."""
+    n = parts.shape[0]
+    ones = np.ones(min(n, _MRM_BLOCK))
+    total = np.zeros(weights.shape[1])
     with np.errstate(over="ignore", invalid="ignore"):  # a growing mode: inf
         # in blocks that stay in cache: the response, its magnitude and its sum along
         # the record (one product: numpy's first-axis sum is slow)
         for a in range(0, n, _MRM_BLOCK):
-            resp = parts[a:a + _MRM_BLOCK] @ weights  # (block, m)
+            resp = parts[a:a + _MRM_BLOCK] @ weights  # (block, columns)
             np.abs(resp, out=resp)
             total += ones[:resp.shape[0]] @ resp
-    return float(np.max(total)) / n
+    return total
 
 
 def mrm_top(modal: ModalForm, u: np.ndarray, wanted: Sequence[int], stats
@@ -122,24 +141,26 @@ def mrm_top(modal: ModalForm, u: np.ndarray, wanted: Sequence[int], stats
     most ``max_o sqrt(sum_k y_o^2 / K)``, and those energies come from the statistics
     without a simulation (:func:`ident.lstsq.mode_energies`). The modes are simulated
     in falling order of that bound until the next bound cannot beat the largest MRM
-    found: the result is the full ranking's maximum, not an estimate.
+    found, and inside a mode its outputs in falling order of theirs: the result is the
+    full ranking's, not an estimate.
     """
     from .lstsq import mode_energies
 
     u = _checked_input(modal, u)
     n = u.shape[0]
     with np.errstate(all="ignore"):
-        bound = np.sqrt(np.max(mode_energies(modal, stats), axis=1) / n)
-    bound = np.where(np.isfinite(bound), bound * (1.0 + 1e-6) + 1e-300, np.inf)
+        per_output = np.sqrt(mode_energies(modal, stats) / n)  # (modes, m)
+    per_output = np.where(np.isfinite(per_output), per_output * (1.0 + 1e-6) + 1e-300, np.inf)
+    bound = per_output.max(axis=1)
     known: dict[int, float] = {}
     for i in wanted:
-        known[int(i)] = _mode_mrm(modal, modal.modes[int(i)], u)
+        known[int(i)] = _mode_mrm(modal, modal.modes[int(i)], u, per_output[int(i)])
     top = max(known.values(), default=0.0)
     for i in np.argsort(-bound, kind="stable"):
         if bound[i] <= top:
             break
         if int(i) not in known:
-            known[int(i)] = _mode_mrm(modal, modal.modes[int(i)], u)
+            known[int(i)] = _mode_mrm(modal, modal.modes[int(i)], u, per_output[int(i)])
             top = max(top, known[int(i)])
     return np.array([known[int(i)] for i in wanted]), float(top)
 

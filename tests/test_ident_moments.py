@@ -221,9 +221,9 @@ def test_mrm_top_simulates_a_growing_mode_and_stops_early():
     calls = []
     original = ranking._mode_mrm
 
-    def counting(modal_, mode, u_):
+    def counting(modal_, mode, u_, *bounds):
         calls.append(mode.label)
-        return original(modal_, mode, u_)
+        return original(modal_, mode, u_, *bounds)
 
     ranking._mode_mrm = counting
     try:
