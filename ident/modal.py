@@ -21,6 +21,7 @@ Natural frequency and damping come from ``lambda = exp((-zeta + j sqrt(1 - zeta^
 
 from __future__ import annotations
 
+import cmath
 import dataclasses
 from dataclasses import dataclass
 
@@ -92,7 +93,8 @@ def freq_damping(lam: complex, dt: float) -> tuple[float, float]:
     >>> [round(v, 6) for v in freq_damping(lam, 1 / 300)]
     [8.9, 0.02]
     """
-    s = np.log(complex(lam)) / dt
+    lam = complex(lam)
+    s = (cmath.log(lam) if lam != 0 else np.log(lam)) / dt
     wn = abs(s)
     if wn == 0.0:
         return 0.0, 1.0
@@ -258,27 +260,24 @@ def eigen_modal(a: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, tuple
     w, v = np.linalg.eig(a)
     w = np.asarray(w, dtype=complex)
     v = np.asarray(v, dtype=complex)
-    pos = [i for i in range(n) if w[i].imag > 0]
-    real = [i for i in range(n) if w[i].imag == 0]
-    pos.sort(key=lambda i: (-freq_damping(w[i], dt)[0], -abs(w[i])))
-    real.sort(key=lambda i: -abs(w[i]))
+    fd = {int(i): freq_damping(w[i], dt) for i in np.flatnonzero(w.imag > 0)}
+    pos = sorted(fd, key=lambda i: (-fd[i][0], -abs(w[i])))
+    real = sorted(np.flatnonzero(w.imag == 0).tolist(), key=lambda i: -abs(w[i]))
+    n_pair = 2 * len(pos)
+    if n_pair + len(real) != n:
+        raise ModelFileError("the eigenvalues of A do not come in conjugate pairs; is A real?")
     lam = np.empty(n, complex)
     psi = np.empty((n, n), complex)
-    modes = []
-    k = 0
-    for i in pos:
-        lam[k], lam[k + 1] = w[i], np.conj(w[i])
-        psi[:, k], psi[:, k + 1] = v[:, i], np.conj(v[:, i])
-        modes.append(_make_mode(f"{k + 1}/{k + 2}", (k, k + 1), w[i], dt))
-        k += 2
-    for i in real:
-        lam[k] = w[i].real
-        psi[:, k] = v[:, i].real
-        modes.append(_make_mode(f"{k + 1}", (k,), w[i], dt))
-        k += 1
-    if k != n:
-        raise ModelFileError("the eigenvalues of A do not come in conjugate pairs; is A real?")
-    cond = np.linalg.cond(psi)
+    lam[0:n_pair:2], lam[1:n_pair:2] = w[pos], np.conj(w[pos])
+    psi[:, 0:n_pair:2], psi[:, 1:n_pair:2] = v[:, pos], np.conj(v[:, pos])
+    lam[n_pair:] = w[real].real
+    psi[:, n_pair:] = v[:, real].real
+    modes = [Mode(f"{k + 1}/{k + 2}", (k, k + 1), complex(w[i]), *fd[i])
+             for k, i in zip(range(0, n_pair, 2), pos, strict=True)]
+    modes += [Mode(f"{k + 1}", (k,), complex(w[i].real), None, None)
+              for k, i in zip(range(n_pair, n), real, strict=True)]
+    sv = np.linalg.svd(psi, compute_uv=False)  # the 2-norm condition number
+    cond = sv[0] / sv[-1] if sv[-1] > 0 else np.inf
     if not np.isfinite(cond) or cond > MAX_EIGVEC_COND:
         raise ModelFileError(
             f"A is not diagonalisable (eigenvector condition number {cond:.3g}), "
@@ -287,17 +286,33 @@ def eigen_modal(a: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, tuple
     return lam, psi, tuple(modes)
 
 
-def _conjugate_pairs(x: np.ndarray, modes: tuple[Mode, ...], axis: int) -> np.ndarray:
-    """Make pair members exact conjugates and real modes exactly real (along ``axis``)."""
+def _conjugate_pairs(x: np.ndarray, modes: tuple[Mode, ...], axis: int,
+                     where: tuple | None = None) -> np.ndarray:
+    """Make pair members exact conjugates and real modes exactly real (along ``axis``).
+
+    ``where`` is :func:`_pair_index` of ``modes`` when the caller has it."""
     x = np.array(x, dtype=complex)
-    view = np.moveaxis(x, axis, 0)
-    for mode in modes:
-        if mode.is_pair:
-            i, j = mode.index
-            view[j] = np.conj(view[i])
-        else:
-            view[mode.index[0]] = view[mode.index[0]].real
+    first, second, reals = where if where is not None else _pair_index(modes)
+    if axis == 0:
+        x[second] = np.conj(x[first])
+        x[reals] = x[reals].real
+    else:
+        view = np.moveaxis(x, axis, 0)
+        view[second] = np.conj(view[first])
+        view[reals] = view[reals].real
     return x
+
+
+def _pair_index(modes: tuple[Mode, ...]) -> tuple[list[int], list[int], list[int]]:
+    """The first and second members of every pair, and the real modes' indices."""
+    first, second, reals = [], [], []
+    for mode in modes:
+        if len(mode.index) == 2:
+            first.append(mode.index[0])
+            second.append(mode.index[1])
+        else:
+            reals.append(mode.index[0])
+    return first, second, reals
 
 
 def modal_decomposition(
@@ -309,8 +324,9 @@ def modal_decomposition(
     c = np.asarray(c, dtype=float)
     d = np.zeros((c.shape[0], b.shape[1])) if d is None else np.asarray(d, dtype=float)
     lam, psi, modes = eigen_modal(a, dt)
-    b_hat = _conjugate_pairs(np.linalg.solve(psi, b), modes, axis=0)
-    c_hat = _conjugate_pairs(c @ psi, modes, axis=1)
+    where = _pair_index(modes)
+    b_hat = _conjugate_pairs(np.linalg.solve(psi, b), modes, axis=0, where=where)
+    c_hat = _conjugate_pairs((c @ psi).T, modes, axis=0, where=where).T
     return ModalForm(lam, b_hat, c_hat, d, float(dt), modes), psi
 
 

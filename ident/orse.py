@@ -251,7 +251,8 @@ def shift_invariance(obs: np.ndarray, m: int) -> np.ndarray:
     """
     last = obs[-m:]
     normal = np.eye(obs.shape[1]) - last.T @ last
-    if np.linalg.cond(normal) < 1e8:
+    ev = np.linalg.eigvalsh(normal)  # symmetric: its condition number from its eigenvalues
+    if ev[0] > 0 and ev[-1] < 1e8 * ev[0]:
         return np.linalg.solve(normal, obs[:-m].T @ obs[m:])
     return np.linalg.lstsq(obs[:-m], obs[m:], rcond=None)[0]
 
