@@ -99,13 +99,24 @@ def reblock(chunks: Callable[[], Iterator[tuple[np.ndarray, np.ndarray]]],
     return source
 
 
-def _blocks(x: np.ndarray) -> np.ndarray:
-    """``x`` (k, c) as zero-padded blocks, shape (c, blocks, BLOCK)."""
-    k, c = x.shape
+def _block_rows(uc: np.ndarray, yc: np.ndarray) -> np.ndarray:
+    """A piece ``(u, y)`` as zero-padded blocks, one per row: shape (blocks, (r + m) L),
+    row ``b`` holding each channel's ``L`` samples of block ``b`` in turn (one copy)."""
+    k, r = uc.shape
+    c = r + yc.shape[1]
     n_blocks = -(-k // BLOCK)
-    out = np.zeros((c, n_blocks * BLOCK))
-    out[:, :k] = x.T
-    return out.reshape(c, n_blocks, BLOCK)
+    z = np.zeros((n_blocks * BLOCK, c))
+    z[:k, :r] = uc
+    z[:k, r:] = yc
+    return np.ascontiguousarray(z.reshape(n_blocks, BLOCK, c).transpose(0, 2, 1)).reshape(
+        n_blocks, c * BLOCK)
+
+
+def _channels(rows: np.ndarray, r: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_block_rows` as views ``(u blocks, y blocks, all)``, shapes (c, blocks, L)."""
+    n_blocks = rows.shape[0]
+    xb = rows.reshape(n_blocks, -1, BLOCK).transpose(1, 0, 2)
+    return xb[:r], xb[r:], xb
 
 
 @dataclass(frozen=True)
@@ -154,12 +165,17 @@ class Moments:
     memo: dict = field(default_factory=dict, repr=False, compare=False)
 
     def _pieces(self):
-        """``(u blocks, y blocks)`` of every piece, shapes (r, nb, L) and (m, nb, L)."""
+        """``(u blocks, y blocks, both)`` of every piece, shapes (r, nb, L), (m, nb, L) and
+        (r + m, nb, L) (views of one array)."""
+        r = self.r
         if self.blocked is not None:
-            yield from self.blocked
+            for rows in self.blocked:
+                yield _channels(rows, r)
             return
         for uc, yc in self.chunks():
-            yield _blocks(uc), _blocks(yc)
+            uc = np.asarray(uc, dtype=float).reshape(len(uc), -1)
+            yc = np.asarray(yc, dtype=float).reshape(len(yc), -1)
+            yield _channels(_block_rows(uc, yc), r)
 
     @property
     def r(self) -> int:
@@ -217,7 +233,7 @@ class Moments:
         # (the same sums as sum_b h_b sum_t lam^t x_b(t), in another order)
         m_h = np.zeros((r + m, span, 2 * r * p))
         m_free = np.zeros((r + m, span, 2 * p)) if with_free else None
-        for ub, yb in self._pieces():  # (r, nb, L), (m, nb, L)
+        for ub, _, xb in self._pieces():  # (r, nb, L), (r + m, nb, L)
             nb = ub.shape[1]
             rev = _gemm(ub, both_rev, p)  # sum_j lam^(L-1-j) u_b(j)
             # h at every block start: H_{b+1} = lam^L H_b + rev_b (a recursion over blocks)
@@ -225,7 +241,6 @@ class Moments:
             for s in range(r):
                 h[:, s, :] = _block_recursion(step, rev[s], state[:, s])
             h2 = np.concatenate([h.real.reshape(nb, r * p), h.imag.reshape(nb, r * p)], axis=1)
-            xb = np.concatenate([ub, yb])  # (r + m, nb, L)
             # a growing pole's sums overflow to inf: the Gram check then falls back to QR
             with np.errstate(over="ignore", invalid="ignore"):
                 m_h += np.matmul(xb.transpose(0, 2, 1), h2)
@@ -316,7 +331,7 @@ class Moments:
         gram = self.block_uu.copy()  # (r, L, r, L), whole blocks only once the last is out
         mats = _block_kernels(kinds, powers)  # (atoms, L, L): K
         seen = 0
-        for ub, _ in self._pieces():
+        for ub, _, _ in self._pieces():
             nb = ub.shape[1]
             lead = np.zeros((n_atoms, nb), complex)
             if h_idx.size:
@@ -456,20 +471,19 @@ def moments_from_chunks(chunks: Chunks,
             continue
         if each is not None:
             each(uc, yc)
-        uu += uc.T @ uc
-        uy += uc.T @ yc
-        yy += np.einsum("kc,kc->c", yc, yc)
+        rows = _block_rows(uc, yc)  # (nb, (r + m) L)
+        if kept is not None:
+            kept.append(rows)
+        yy += np.diag(yc.T @ yc)
         d = yc - shift
         ysum += np.ones(d.shape[0]) @ d  # (a sum along the first axis is slow in numpy)
-        ysq += np.einsum("kc,kc->c", d, d)
-        ub, yb = _blocks(uc), _blocks(yc)  # (c, nb, L)
-        if kept is not None:
-            kept.append((ub, yb))
-        nb = ub.shape[1]
-        left = ub.transpose(1, 0, 2).reshape(nb, r * BLOCK)
-        right = np.concatenate([ub, yb]).transpose(1, 0, 2).reshape(nb, (r + m) * BLOCK)
-        prod = (left.T @ right).reshape(r, BLOCK, r + m, BLOCK)  # [s, j, c, j']
+        ysq += np.diag(d.T @ d)
+        left = rows[:, : r * BLOCK]
+        prod = (left.T @ rows).reshape(r, BLOCK, r + m, BLOCK)  # [s, j, c, j']
         block_uu += prod[:, :, :r, :]
+        same = prod.diagonal(axis1=1, axis2=3).sum(axis=-1)  # lag 0: sum_k u_s(k) v_c(k)
+        uu += same[:, :r]
+        uy += same[:, r:]
         for lag in range(1, BLOCK):
             diag = prod.diagonal(offset=lag, axis1=1, axis2=3).sum(axis=-1)  # (r, r + m)
             within_uu[lag] += diag[:, :r]
