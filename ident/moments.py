@@ -35,8 +35,11 @@ per piece, the record's long axis inside (``M[c, t] = sum_b x_c(b, t) h_b``), th
 multiply-adds in dense products instead of ``n`` recursive filters and a QR of a
 ``K x n`` matrix, and a sweep evaluates every order's poles in one call (one pass,
 :func:`ident.lstsq.solve_input_matrices`). Where ``1 - lam mu`` is tiny (poles on the
-unit circle) the relation cancels, and those few sums are computed from the signals
-instead (:data:`NEAR_UNIT`), all in one more pass.
+unit circle) the relation cancels, and those few sums are summed block by block instead
+(:data:`NEAR_UNIT`, :meth:`Moments.direct_sums`: the same block recursion, the record's
+block Gram ``sum_b u_b u_b^T`` gathered in the first pass, no signal formed), all in one
+more pass. Evaluated poles are remembered (:attr:`Moments.memo`), so a later step on the
+same poles (the MRM check of the stabilisation diagram) costs no pass.
 """
 
 from __future__ import annotations
