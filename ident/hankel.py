@@ -67,7 +67,7 @@ class HankelProducts:
     columns: int
 
 
-def lag_sums(z: np.ndarray, max_lag: int) -> np.ndarray:
+def lag_sums(z: np.ndarray, max_lag: int, method: str | None = None) -> np.ndarray:
     """Lagged sums ``G(l) = sum_{k=0}^{K-1-l} z(k) z(k+l)^T`` for ``l < max_lag``.
 
     Parameters
@@ -76,6 +76,11 @@ def lag_sums(z: np.ndarray, max_lag: int) -> np.ndarray:
         Signals, one column per channel.
     max_lag : int
         Number of lags (``q`` for Hankel matrices of ``q`` block rows).
+    method : {None, "gemm", "fft"}
+        ``"gemm"``: dense products of blocks (:func:`_lag_sums_gemm`, ``O(K q p^2)``);
+        ``"fft"``: cross-spectra of blocks (:class:`SpectralLagSums`, ``O(K p log q +
+        K p^2)``); None picks the cheaper by :func:`lag_method`. Both are exact sums of
+        the finite record and agree to rounding.
 
     Returns
     -------
@@ -95,6 +100,146 @@ def lag_sums(z: np.ndarray, max_lag: int) -> np.ndarray:
     if q < 1:
         raise ValueError(f"max_lag must be at least 1, got {max_lag}")
     check_memory(q, p)
+    if method is None:
+        method = lag_method(n_samples, q, p)
+    if method == "gemm":
+        return _lag_sums_gemm(z, q)
+    if method != "fft":
+        raise ValueError(f"method must be 'gemm' or 'fft', got {method!r}")
+    acc = SpectralLagSums(q, p)
+    span = acc.block
+    n_blocks = -(-n_samples // span)
+    per_chunk = max(1, FFT_CHUNK_SAMPLES // span)
+    for b0 in range(0, n_blocks, per_chunk):
+        b1 = min(n_blocks, b0 + per_chunk)
+        if (b1 + 1) * span <= n_samples:  # these blocks and the next one: a view of z
+            piece = z[b0 * span:(b1 + 1) * span].reshape(b1 + 1 - b0, span, p)
+        else:  # the record's end: zeros follow it
+            piece = np.zeros((b1 + 1 - b0, span, p))
+            piece.reshape(-1, p)[: n_samples - b0 * span] = z[b0 * span:]
+        acc.add_blocks(piece)
+    return acc.lags()
+
+
+#: :func:`lag_method` picks the FFT method when ``q p^2 > FFT_PER_SIGNAL p +
+#: FFT_FIXED``: the dense products cost ``(1 + 1/LAG_SPLIT) q p^2`` multiply-adds per
+#: sample, the FFT method about ``p (4 log2 N + 4 p)`` flops and more time per flop
+#: (small products per frequency); the constants are the crossover measured on the
+#: project's 2-core machine (one thread, K = 1e5 and 3e5: about q = 50 for p = 5, 25
+#: for p = 9, 175 for p = 2)
+FFT_PER_SIGNAL = 175
+FFT_FIXED = 350
+#: below this many samples the dense products are kept whatever ``q``: both methods take
+#: well under a millisecond there, and the dense rounding is that of the explicit products
+FFT_MIN_SAMPLES = 1 << 10
+
+
+def lag_method(n_samples: int, max_lag: int, signals: int) -> str:
+    """``"fft"`` or ``"gemm"``: the cheaper method of :func:`lag_sums` for this size.
+
+    Examples
+    --------
+    >>> lag_method(300_000, 100, 5), lag_method(300_000, 100, 2), lag_method(500, 100, 5)
+    ('fft', 'gemm', 'gemm')
+    """
+    k, q, p = int(n_samples), int(max_lag), int(signals)
+    if k < FFT_MIN_SAMPLES:
+        return "gemm"
+    return "fft" if q * p * p > FFT_PER_SIGNAL * p + FFT_FIXED else "gemm"
+
+
+#: the FFT method's blocks have at least this many samples (shorter ones make many small
+#: transforms for no saving: its cost per sample hardly depends on the block)
+FFT_MIN_BLOCK = 128
+#: samples whose spectra the FFT method holds at once (two complex arrays of
+#: ``FFT_CHUNK_SAMPLES p`` values: 5 MiB for 5 signals)
+FFT_CHUNK_SAMPLES = 1 << 15
+
+
+def fft_block(max_lag: int) -> int:
+    """Samples per block of the FFT method: at least ``q - 1``, a fast transform length."""
+    import scipy.fft
+
+    return int(scipy.fft.next_fast_len(max(int(max_lag) - 1, FFT_MIN_BLOCK)))
+
+
+class SpectralLagSums:
+    """Lag sums accumulated as cross-spectra of blocks (the FFT method of :func:`lag_sums`).
+
+    The record is cut into blocks of ``L >= q - 1`` samples (:func:`fft_block`). With
+    ``X_b`` the ``N = 2 L``-point transform of block ``b`` zero-padded and ``Y_b`` that of
+    blocks ``b`` and ``b + 1`` together, ``conj(X_b) Y_b`` is the transform of the
+    circular correlation of the two, which for lags ``0 .. L`` (the padding keeps them
+    from wrapping) is ``sum_k z_b(k) z(k + l)^T`` over the block's ``k``: every term of
+    ``G(l)`` whose first sample is in block ``b``. Summing ``S(f) = sum_b X_b(f)^H
+    Y_b(f)`` over the blocks and one inverse transform at the end gives ``G(l)``; as the
+    second block starts ``L`` samples (half the transform) later, ``Y_b = X_b + (-1)^f
+    X_(b+1)``: one transform per block. Zeros after the record's last sample make the
+    sums those of the finite record.
+
+    Parameters
+    ----------
+    max_lag : int
+        ``q``.
+    signals : int
+        ``p``.
+    """
+
+    def __init__(self, max_lag: int, signals: int) -> None:
+        self.q = int(max_lag)
+        self.p = int(signals)
+        self.block = fft_block(self.q)
+        # acc[f] = sum_b W_b(f)^T V_b(f), W and V the real views (re, im per channel) of
+        # X_b(f) and Y_b(f), shape (L + 1, 2 p, 2 p)
+        self.acc = np.zeros((self.block + 1, 2 * self.p, 2 * self.p))
+        self._spectra: np.ndarray | None = None
+        self._later: np.ndarray | None = None
+
+    def add_blocks(self, blocks: np.ndarray) -> None:
+        """Add the terms of every block of ``blocks`` but the last, which only follows.
+
+        ``blocks`` has shape ``(c + 1, L, p)``: ``c`` consecutive blocks and the one
+        after them (zeros after the record's end).
+        """
+        c = blocks.shape[0] - 1
+        if c < 1:
+            return
+        size = 2 * self.block
+        shape = (c + 1, self.block + 1, self.p)
+        if self._spectra is None or self._spectra.shape != shape:
+            # kept between calls: fresh large arrays per chunk cost page faults
+            self._spectra = np.empty(shape, dtype=complex)
+            self._later = np.empty((self.block + 1, c, self.p), dtype=complex)
+        spectra = _rfft(blocks, size, self._spectra).transpose(1, 0, 2)
+        later = self._later
+        np.add(spectra[0::2, :-1], spectra[0::2, 1:], out=later[0::2])
+        np.subtract(spectra[1::2, :-1], spectra[1::2, 1:], out=later[1::2])
+        self.acc += np.matmul(spectra[:, :-1].view(float).transpose(0, 2, 1), later.view(float))
+
+    def lags(self) -> np.ndarray:
+        """``G(l)``, shape (q, p, p), of the blocks added so far."""
+        import scipy.fft
+
+        acc = self.acc
+        cross = (acc[:, 0::2, 0::2] + acc[:, 1::2, 1::2]) + 1j * (
+            acc[:, 0::2, 1::2] - acc[:, 1::2, 0::2])
+        g = scipy.fft.irfft(cross, n=2 * self.block, axis=0)
+        return np.ascontiguousarray(g[: self.q])
+
+
+def _rfft(x: np.ndarray, size: int, out: np.ndarray) -> np.ndarray:
+    """``rfft(x, size, axis=1)``, into ``out`` where numpy can (numpy >= 2)."""
+    try:
+        return np.fft.rfft(x, n=size, axis=1, out=out)
+    except TypeError:  # numpy < 2: no out
+        import scipy.fft
+
+        return scipy.fft.rfft(x, n=size, axis=1)
+
+
+def _lag_sums_gemm(z: np.ndarray, q: int) -> np.ndarray:
+    """:func:`lag_sums` by dense products of blocks (see the module's notes)."""
+    n_samples, p = z.shape
     # blocks of L = q / SPLIT samples; block b against blocks b .. b + SPLIT covers lags < q
     span = -(-q // LAG_SPLIT)
     win = LAG_SPLIT + 1
@@ -120,6 +265,8 @@ def lag_sums(z: np.ndarray, max_lag: int) -> np.ndarray:
         acc, shape=(p, p, q, span), strides=(s0, s1, s3, s2 + s3), writeable=False
     )
     return np.ascontiguousarray(diagonals.sum(axis=3).transpose(2, 0, 1))
+
+
 
 
 def memory_needed(block_rows: int, signals: int) -> int:

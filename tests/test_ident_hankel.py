@@ -1,7 +1,11 @@
-"""The fast Hankel products (lag sums + edge corrections) against the explicit matrices."""
+"""The fast Hankel products (lag sums + edge corrections) against the explicit matrices,
+and the lag sums by both methods (dense block products, block cross-spectra) against
+the explicit sums."""
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import ident.hankel as hankel
 from ident.hankel import block_hankel, hankel_products, hankel_products_direct, lag_sums
@@ -55,3 +59,84 @@ def test_block_hankel_is_eq_10():
 def test_block_rows_out_of_range():
     with pytest.raises(ValueError):
         hankel_products(np.ones((5, 1)), np.ones((5, 1)), 6)
+
+
+# --- the two lag-sum methods: dense block products and block cross-spectra (FFT) ---
+
+def _explicit_lags(z, q):
+    return np.array([z[: max(len(z) - lag, 0)].T @ z[lag:] for lag in range(q)])
+
+
+@pytest.mark.parametrize("method", ["gemm", "fft"])
+@pytest.mark.parametrize("k, q, p", [
+    (1, 1, 1), (5, 9, 2), (127, 128, 3), (128, 129, 1), (129, 130, 2), (1000, 100, 5),
+    (3000, 257, 2), (5000, 40, 4), (40_000, 100, 5),
+])
+def test_both_methods_equal_the_explicit_lag_sums(method, k, q, p):
+    """Finite-record sums: no wrap-around at the record's end, lags beyond K are zero."""
+    rng = np.random.default_rng(k + 7 * q + p)
+    z = rng.standard_normal((k, p)) + 2.0  # an offset makes the cancellations harder
+    got = lag_sums(z, q, method=method)
+    want = _explicit_lags(z, q)
+    assert got.shape == (q, p, p)
+    assert np.abs(got - want).max() <= 1e-14 * (z * z).sum()
+
+
+def test_fft_lag_sums_agree_with_the_dense_products_at_the_crossover():
+    """Either side of where :func:`lag_method` switches, the two agree to rounding."""
+    rng = np.random.default_rng(5)
+    z = rng.standard_normal((30_000, 5)) * [1.0, 3.0, 0.1, 10.0, 1.0]
+    crossover = (hankel.FFT_PER_SIGNAL * 5 + hankel.FFT_FIXED) // 25
+    below, above = crossover, crossover + 1
+    assert hankel.lag_method(len(z), below, 5) == "gemm"
+    assert hankel.lag_method(len(z), above, 5) == "fft"
+    for q in (below, above):
+        dense, spectral = lag_sums(z, q, method="gemm"), lag_sums(z, q, method="fft")
+        assert np.abs(dense - spectral).max() <= 1e-14 * (z * z).sum()
+        assert np.array_equal(lag_sums(z, q), dense if q == below else spectral)
+
+
+def test_lag_method_keeps_dense_products_for_short_records_and_few_lags():
+    assert hankel.lag_method(300_000, 100, 5) == "fft"
+    assert hankel.lag_method(300_000, 10, 5) == "gemm"
+    assert hankel.lag_method(300_000, 100, 1) == "gemm"
+    assert hankel.lag_method(hankel.FFT_MIN_SAMPLES - 1, 400, 5) == "gemm"
+    with pytest.raises(ValueError, match="method"):
+        lag_sums(np.ones((10, 1)), 2, method="fast")
+
+
+def test_fft_lag_sums_in_small_chunks_equal_one_pass(monkeypatch):
+    """Chunks of one block each (and a record ending mid-block) change nothing."""
+    rng = np.random.default_rng(6)
+    z = rng.standard_normal((2345, 3))
+    whole = lag_sums(z, 50, method="fft")
+    monkeypatch.setattr(hankel, "FFT_CHUNK_SAMPLES", 1)
+    chunked = lag_sums(z, 50, method="fft")
+    assert np.abs(chunked - whole).max() <= 1e-13 * (z * z).sum()
+    assert np.abs(chunked - _explicit_lags(z, 50)).max() <= 1e-14 * (z * z).sum()
+
+
+@settings(max_examples=60, deadline=None)
+@given(k=st.integers(1, 700), q=st.integers(1, 300), p=st.integers(1, 4),
+       seed=st.integers(0, 2**16), offset=st.floats(-5, 5))
+def test_lag_sums_property_both_methods(k, q, p, seed, offset):
+    """Random sizes, including ``q > K`` and records shorter than one FFT block."""
+    z = np.random.default_rng(seed).standard_normal((k, p)) + offset
+    want = _explicit_lags(z, q)
+    scale = max((z * z).sum(), 1e-300)
+    for method in ("gemm", "fft"):
+        got = lag_sums(z, q, method=method)
+        assert np.abs(got - want).max() <= 1e-14 * scale, method
+
+
+def test_hankel_products_through_the_fft_method_equal_direct():
+    """The full product assembly on FFT lag sums (the path long records take)."""
+    rng = np.random.default_rng(8)
+    u = rng.standard_normal((3000, 1))
+    y = rng.standard_normal((3000, 4)) + 3.0
+    z = np.hstack([y, u])
+    fast = hankel_products(u, y, 60, lags=lag_sums(z, 60, method="fft"))
+    slow = hankel_products_direct(u, y, 60)
+    scale = np.abs(slow.YY).max()
+    for name in ("YY", "YU", "UU"):
+        assert np.abs(getattr(fast, name) - getattr(slow, name)).max() <= 1e-13 * scale, name
