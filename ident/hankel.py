@@ -107,17 +107,7 @@ def lag_sums(z: np.ndarray, max_lag: int, method: str | None = None) -> np.ndarr
     if method != "fft":
         raise ValueError(f"method must be 'gemm' or 'fft', got {method!r}")
     acc = SpectralLagSums(q, p)
-    span = acc.block
-    n_blocks = -(-n_samples // span)
-    per_chunk = max(1, FFT_CHUNK_SAMPLES // span)
-    for b0 in range(0, n_blocks, per_chunk):
-        b1 = min(n_blocks, b0 + per_chunk)
-        if (b1 + 1) * span <= n_samples:  # these blocks and the next one: a view of z
-            piece = z[b0 * span:(b1 + 1) * span].reshape(b1 + 1 - b0, span, p)
-        else:  # the record's end: zeros follow it
-            piece = np.zeros((b1 + 1 - b0, span, p))
-            piece.reshape(-1, p)[: n_samples - b0 * span] = z[b0 * span:]
-        acc.add_blocks(piece)
+    acc.add(z, final=True)
     return acc.lags()
 
 
@@ -151,9 +141,10 @@ def lag_method(n_samples: int, max_lag: int, signals: int) -> str:
 #: the FFT method's blocks have at least this many samples (shorter ones make many small
 #: transforms for no saving: its cost per sample hardly depends on the block)
 FFT_MIN_BLOCK = 128
-#: samples whose spectra the FFT method holds at once (two complex arrays of
-#: ``FFT_CHUNK_SAMPLES p`` values: 5 MiB for 5 signals)
-FFT_CHUNK_SAMPLES = 1 << 15
+#: samples whose spectra the FFT method holds at once (two complex arrays of about
+#: ``FFT_CHUNK_SAMPLES p`` values: 2.5 MiB for 5 signals; 8k-16k measured fastest, larger
+#: chunks fall out of the cache)
+FFT_CHUNK_SAMPLES = 1 << 14
 
 
 def fft_block(max_lag: int) -> int:
@@ -195,6 +186,27 @@ class SpectralLagSums:
         self._spectra: np.ndarray | None = None
         self._later: np.ndarray | None = None
 
+    def add(self, x: np.ndarray, final: bool = False) -> np.ndarray:
+        """Add the blocks of ``x`` (shape (n, p)) whose following block is there too.
+
+        With ``final``, ``x`` ends the record: every block is added, zeros after it.
+        Returns the samples not added (a view of ``x``): a streamed record puts them
+        before its next piece.
+        """
+        span, p = self.block, self.p
+        n = x.shape[0]
+        n_blocks = -(-n // span) if final else max(n // span - 1, 0)
+        per_chunk = max(1, FFT_CHUNK_SAMPLES // span)
+        for b0 in range(0, n_blocks, per_chunk):
+            b1 = min(n_blocks, b0 + per_chunk)
+            if (b1 + 1) * span <= n:  # these blocks and the next one: a view of x
+                piece = x[b0 * span:(b1 + 1) * span].reshape(b1 + 1 - b0, span, p)
+            else:  # the record's end: zeros follow it
+                piece = np.zeros((b1 + 1 - b0, span, p))
+                piece.reshape(-1, p)[: n - b0 * span] = x[b0 * span:]
+            self.add_blocks(piece)
+        return x[n:] if final else x[n_blocks * span:]
+
     def add_blocks(self, blocks: np.ndarray) -> None:
         """Add the terms of every block of ``blocks`` but the last, which only follows.
 
@@ -205,12 +217,14 @@ class SpectralLagSums:
         if c < 1:
             return
         size = 2 * self.block
-        shape = (c + 1, self.block + 1, self.p)
+        shape = (self.block + 1, c + 1, self.p)
         if self._spectra is None or self._spectra.shape != shape:
             # kept between calls: fresh large arrays per chunk cost page faults
             self._spectra = np.empty(shape, dtype=complex)
             self._later = np.empty((self.block + 1, c, self.p), dtype=complex)
-        spectra = _rfft(blocks, size, self._spectra).transpose(1, 0, 2)
+        # spectra[f, b] = X_b(f): frequency-major, so each frequency's blocks are one
+        # contiguous matrix for the products
+        spectra = _rfft(blocks.transpose(1, 0, 2), size, self._spectra)
         later = self._later
         np.add(spectra[0::2, :-1], spectra[0::2, 1:], out=later[0::2])
         np.subtract(spectra[1::2, :-1], spectra[1::2, 1:], out=later[1::2])
@@ -228,13 +242,13 @@ class SpectralLagSums:
 
 
 def _rfft(x: np.ndarray, size: int, out: np.ndarray) -> np.ndarray:
-    """``rfft(x, size, axis=1)``, into ``out`` where numpy can (numpy >= 2)."""
+    """``rfft(x, size, axis=0)``, into ``out`` where numpy can (numpy >= 2)."""
     try:
-        return np.fft.rfft(x, n=size, axis=1, out=out)
+        return np.fft.rfft(x, n=size, axis=0, out=out)
     except TypeError:  # numpy < 2: no out
         import scipy.fft
 
-        return scipy.fft.rfft(x, n=size, axis=1)
+        return scipy.fft.rfft(x, n=size, axis=0)
 
 
 def _lag_sums_gemm(z: np.ndarray, q: int) -> np.ndarray:

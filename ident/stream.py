@@ -27,7 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import DataError, OrderError
-from .hankel import HankelProducts, _split, products_from_edges
+from .hankel import (HankelProducts, SpectralLagSums, _split, lag_method,
+                     products_from_edges)
 from .lstsq import InputFit, solve_input_matrices
 from .modal import ModalForm
 from .moments import Chunks, moments_from_chunks, reblock
@@ -207,13 +208,18 @@ class _LagPass:
 
     The blocks run on across the pieces (a piece's last, incomplete blocks wait for the
     next), so there is no seam to correct and the accumulator is reduced to lag sums
-    once, at the end; ``(q p) x ((S + 1) q p / S)`` doubles whatever the record's length.
+    once, at the end. By the method :func:`ident.hankel.lag_method` picks for ``q`` and
+    ``p`` on a long record: block cross-spectra (:class:`ident.hankel.SpectralLagSums`,
+    ``(L + 1) x 2p x 2p`` doubles) or dense block products (``(q p) x ((S + 1) q p /
+    S)`` doubles), whatever the record's length.
     """
 
-    def __init__(self, q: int, split: int | None = None) -> None:
+    def __init__(self, q: int, split: int | None = None, method: str | None = None) -> None:
         self.q = int(q)
         self.split = max(1, min(self.q, int(split or STREAM_LAG_SPLIT)))
         self.span = -(-self.q // self.split)
+        self.method = method
+        self.spectral: SpectralLagSums | None = None
         self.acc: np.ndarray | None = None
         self.head: np.ndarray | None = None
         self.held: np.ndarray | None = None  # samples of the blocks not yet summed
@@ -228,8 +234,13 @@ class _LagPass:
             return
         m = y.shape[1]
         p = m + u.shape[1]
-        if self.acc is None:
-            self.acc = np.zeros((span * p, (split + 1) * span * p))
+        if self.held is None:
+            if self.method is None:  # a streamed record is long: the rule for q and p
+                self.method = lag_method(np.iinfo(np.int64).max, q, p)
+            if self.method == "fft":
+                self.spectral = SpectralLagSums(q, p)
+            else:
+                self.acc = np.zeros((span * p, (split + 1) * span * p))
             self.held = np.zeros((0, p))
         bad = ~np.isfinite(y)
         bad_u = ~np.isfinite(u)
@@ -248,7 +259,10 @@ class _LagPass:
             self.head = np.vstack([have, buf[held:][: q - 1 - have.shape[0]]])
         self.n_samples += k
         self._lags = None
-        self.held = self._sum_blocks(buf, final=False)
+        if self.spectral is not None:
+            self.held = self.spectral.add(buf).copy()
+        else:
+            self.held = self._sum_blocks(buf, final=False)
 
     def _sum_blocks(self, buf: np.ndarray, final: bool) -> np.ndarray:
         """Add the products of every block of ``buf`` whose following blocks are there (all
@@ -283,6 +297,12 @@ class _LagPass:
         if self._end.shape[0] < q - 1:
             raise DataError(f"the record has {self.n_samples} samples, too few for {q} block "
                             "rows")
+        if self.spectral is not None:  # on a copy: more pieces may follow
+            saved = self.spectral.acc.copy()
+            self.spectral.add(held, final=True)
+            self._lags = self.spectral.lags()
+            self.spectral.acc = saved
+            return
         acc = self.acc.copy()
         saved, self.acc = self.acc, acc
         self._sum_blocks(held, final=True)

@@ -257,3 +257,42 @@ def test_cli_stabilization_stream_equals_the_in_memory_cli(record, capsys):
     # and the zero-phase filter is refused with one sentence
     assert main(["stabilization", str(path), "--orders", "2-12", "--stream"]) == 2
     assert "--filter-mode causal" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("method", ["gemm", "fft"])
+@pytest.mark.parametrize("q", [1, 40, 130])
+def test_streamed_lag_sums_equal_the_in_memory_sums(method, q):
+    """Pieces of every size (empty, shorter than a block, many blocks) by both methods."""
+    from ident.hankel import lag_sums
+    from ident.stream import _LagPass
+
+    rng = np.random.default_rng(q)
+    u, y = rng.standard_normal((5000, 1)), rng.standard_normal((5000, 4)) + 1.0
+    z = np.hstack([y, u])
+    lp = _LagPass(q, method=method)
+    cuts = np.sort(rng.integers(0, 5000, 30))
+    for a, b in zip(np.r_[0, cuts], np.r_[cuts, 5000], strict=True):
+        lp(u[a:b], y[a:b])
+    halfway = lp.lags  # asking for them mid-record changes nothing after
+    assert halfway.shape == (q, 5, 5)
+    want = np.array([z[: 5000 - lag].T @ z[lag:] for lag in range(q)])
+    assert np.abs(lp.lags - want).max() <= 1e-14 * (z * z).sum()
+    assert np.array_equal(lp.end, z[5000 - (q - 1):]) and np.array_equal(lp.head, z[: q - 1])
+    assert np.abs(lp.lags - lag_sums(z, q, method=method)).max() <= 1e-14 * (z * z).sum()
+
+
+def test_streamed_fit_by_fft_lag_sums_equals_the_in_memory_fit(record, monkeypatch):
+    """The stream's FFT lag sums against the in-memory dense ones (q = 40 picks those)."""
+    import ident.stream as stream
+
+    path, u, y, _ = record
+    assert ident.hankel.lag_method(u.shape[0], 40, 5) == "gemm"
+    monkeypatch.setattr(stream, "lag_method", lambda *args: "fft")
+    chunks, _ = recording_chunks(path, chunk_samples=mom.BLOCK * 3)
+    streamed = fit_stream(chunks, 1 / RATE, 7, 40)
+    whole = ident.orse(u, y, 7, 40, dt=1 / RATE)
+    scale = np.abs(whole.singular_values).max()
+    assert np.allclose(streamed.singular_values, whole.singular_values, rtol=1e-9,
+                       atol=1e-12 * scale)
+    assert np.allclose(np.sort_complex(streamed.modal.lam), np.sort_complex(whole.modal.lam),
+                       rtol=1e-9, atol=1e-12)
