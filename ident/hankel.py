@@ -24,6 +24,7 @@ check the fast products against it on small data.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,13 +68,15 @@ class HankelProducts:
     columns: int
 
 
-def lag_sums(z: np.ndarray, max_lag: int, method: str | None = None) -> np.ndarray:
+def lag_sums(z: np.ndarray | Sequence[np.ndarray], max_lag: int, method: str | None = None
+             ) -> np.ndarray:
     """Lagged sums ``G(l) = sum_{k=0}^{K-1-l} z(k) z(k+l)^T`` for ``l < max_lag``.
 
     Parameters
     ----------
-    z : ndarray, shape (K, p)
-        Signals, one column per channel.
+    z : ndarray, shape (K, p), or a sequence of arrays (K, p_i)
+        Signals, one column per channel; a sequence is taken side by side (``(y, u)``
+        for ``[y, u]``, without the copy when the FFT method is used).
     max_lag : int
         Number of lags (``q`` for Hankel matrices of ``q`` block rows).
     method : {None, "gemm", "fft"}
@@ -94,8 +97,14 @@ def lag_sums(z: np.ndarray, max_lag: int, method: str | None = None) -> np.ndarr
     >>> bool(np.allclose(g[1], z[:2].T @ z[1:]))
     True
     """
-    z = np.asarray(z, dtype=float)
-    n_samples, p = z.shape
+    if isinstance(z, np.ndarray):
+        z = np.asarray(z, dtype=float)
+        n_samples, p = z.shape
+    else:
+        z = [np.asarray(part, dtype=float) for part in z]
+        if len({part.shape[0] for part in z}) != 1 or any(part.ndim != 2 for part in z):
+            raise ValueError("the signals must be 2-D arrays of one length")
+        n_samples, p = z[0].shape[0], sum(part.shape[1] for part in z)
     q = int(max_lag)
     if q < 1:
         raise ValueError(f"max_lag must be at least 1, got {max_lag}")
@@ -103,7 +112,7 @@ def lag_sums(z: np.ndarray, max_lag: int, method: str | None = None) -> np.ndarr
     if method is None:
         method = lag_method(n_samples, q, p)
     if method == "gemm":
-        return _lag_sums_gemm(z, q)
+        return _lag_sums_gemm(z if isinstance(z, np.ndarray) else np.hstack(z), q)
     if method != "fft":
         raise ValueError(f"method must be 'gemm' or 'fft', got {method!r}")
     acc = SpectralLagSums(q, p)
@@ -186,34 +195,50 @@ class SpectralLagSums:
         self._spectra: np.ndarray | None = None
         self._later: np.ndarray | None = None
 
-    def add(self, x: np.ndarray, final: bool = False) -> np.ndarray:
+    def add(self, x: np.ndarray | Sequence[np.ndarray], final: bool = False):
         """Add the blocks of ``x`` (shape (n, p)) whose following block is there too.
 
-        With ``final``, ``x`` ends the record: every block is added, zeros after it.
-        Returns the samples not added (a view of ``x``): a streamed record puts them
+        ``x`` may be a sequence of arrays (n, p_i) taken side by side. With ``final``,
+        ``x`` ends the record: every block is added, zeros after it. Returns the samples
+        not added (views of ``x``, a sequence for a sequence): a streamed record puts them
         before its next piece.
         """
         span, p = self.block, self.p
-        n = x.shape[0]
+        parts = [x] if isinstance(x, np.ndarray) else list(x)
+        n = parts[0].shape[0]
         n_blocks = -(-n // span) if final else max(n // span - 1, 0)
         per_chunk = max(1, FFT_CHUNK_SAMPLES // span)
+        buffer = None
         for b0 in range(0, n_blocks, per_chunk):
             b1 = min(n_blocks, b0 + per_chunk)
-            if (b1 + 1) * span <= n:  # these blocks and the next one: a view of x
-                piece = x[b0 * span:(b1 + 1) * span].reshape(b1 + 1 - b0, span, p)
-            else:  # the record's end: zeros follow it
-                piece = np.zeros((b1 + 1 - b0, span, p))
-                piece.reshape(-1, p)[: n - b0 * span] = x[b0 * span:]
-            self.add_blocks(piece)
-        return x[n:] if final else x[n_blocks * span:]
+            start, stop = b0 * span, (b1 + 1) * span
+            if stop <= n:  # these blocks and the next one: views
+                self.add_blocks([part[start:stop].reshape(b1 + 1 - b0, span, part.shape[1])
+                                 for part in parts])
+                continue
+            # the record's end, zeros after it: a copy
+            if buffer is None or buffer.shape[0] != stop - start:
+                buffer = np.empty((stop - start, p))
+            rows = min(n, stop) - start
+            col = 0
+            for part in parts:
+                buffer[:rows, col:col + part.shape[1]] = part[start:start + rows]
+                col += part.shape[1]
+            buffer[rows:] = 0.0
+            self.add_blocks(buffer.reshape(b1 + 1 - b0, span, p))
+        done = n if final else n_blocks * span
+        rest = [part[done:] for part in parts]
+        return rest[0] if isinstance(x, np.ndarray) else rest
 
-    def add_blocks(self, blocks: np.ndarray) -> None:
+    def add_blocks(self, blocks: np.ndarray | Sequence[np.ndarray]) -> None:
         """Add the terms of every block of ``blocks`` but the last, which only follows.
 
         ``blocks`` has shape ``(c + 1, L, p)``: ``c`` consecutive blocks and the one
-        after them (zeros after the record's end).
+        after them (zeros after the record's end); or it is a sequence of such arrays
+        ``(c + 1, L, p_i)``, the signals side by side.
         """
-        c = blocks.shape[0] - 1
+        parts = [blocks] if isinstance(blocks, np.ndarray) else list(blocks)
+        c = parts[0].shape[0] - 1
         if c < 1:
             return
         size = 2 * self.block
@@ -224,7 +249,12 @@ class SpectralLagSums:
             self._later = np.empty((self.block + 1, c, self.p), dtype=complex)
         # spectra[f, b] = X_b(f): frequency-major, so each frequency's blocks are one
         # contiguous matrix for the products
-        spectra = _rfft(blocks.transpose(1, 0, 2), size, self._spectra)
+        spectra = self._spectra
+        col = 0
+        for part in parts:
+            width = part.shape[2]
+            _rfft(part.transpose(1, 0, 2), size, spectra[:, :, col:col + width])
+            col += width
         later = self._later
         np.add(spectra[0::2, :-1], spectra[0::2, 1:], out=later[0::2])
         np.subtract(spectra[1::2, :-1], spectra[1::2, 1:], out=later[1::2])
@@ -241,14 +271,14 @@ class SpectralLagSums:
         return np.ascontiguousarray(g[: self.q])
 
 
-def _rfft(x: np.ndarray, size: int, out: np.ndarray) -> np.ndarray:
-    """``rfft(x, size, axis=0)``, into ``out`` where numpy can (numpy >= 2)."""
+def _rfft(x: np.ndarray, size: int, out: np.ndarray) -> None:
+    """``out[...] = rfft(x, size, axis=0)``, in place where numpy can (numpy >= 2)."""
     try:
-        return np.fft.rfft(x, n=size, axis=0, out=out)
+        np.fft.rfft(x, n=size, axis=0, out=out)
     except TypeError:  # numpy < 2: no out
         import scipy.fft
 
-        return scipy.fft.rfft(x, n=size, axis=0)
+        out[...] = scipy.fft.rfft(x, n=size, axis=0)
 
 
 def _lag_sums_gemm(z: np.ndarray, q: int) -> np.ndarray:
@@ -425,10 +455,11 @@ def hankel_products(
     r = u.shape[1]
     if not 1 <= q <= n_samples:
         raise ValueError(f"block rows must be within 1..{n_samples}, got {q}")
-    z = np.hstack([y, u])
     if lags is None:
-        lags = lag_sums(z, q)
-    yy, yu, uu = _split(products_from_lags(lags, z, q), m, q, r)
+        lags = lag_sums((y, u), q)
+    head = np.hstack([y[: q - 1], u[: q - 1]])
+    end = np.hstack([y[n_samples - q + 1:], u[n_samples - q + 1:]])
+    yy, yu, uu = _split(products_from_edges(lags, head, end, n_samples, q), m, q, r)
     return HankelProducts(yy, yu, uu, q, n_samples - q + 1)
 
 

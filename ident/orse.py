@@ -425,7 +425,7 @@ def orse_sweep(
     qs = sweep_block_rows(orders, block_rows)
     for n, q in zip(orders, qs, strict=True):
         check_order(n, q, y.shape[0], u.shape[1])
-    lags = lag_sums(np.hstack([y, u]), max(qs))
+    lags = lag_sums((y, u), max(qs))
     decomposed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for q in sorted(set(qs)):
         want = max(max(n for n, qq in zip(orders, qs, strict=True) if qq == q), n_singular_values)

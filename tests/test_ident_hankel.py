@@ -127,6 +127,8 @@ def test_lag_sums_property_both_methods(k, q, p, seed, offset):
     for method in ("gemm", "fft"):
         got = lag_sums(z, q, method=method)
         assert np.abs(got - want).max() <= 1e-14 * scale, method
+        side_by_side = lag_sums((z[:, : p // 2], z[:, p // 2:]), q, method=method)
+        assert np.abs(side_by_side - want).max() <= 1e-14 * scale, method
 
 
 def test_hankel_products_through_the_fft_method_equal_direct():
@@ -140,3 +142,16 @@ def test_hankel_products_through_the_fft_method_equal_direct():
     scale = np.abs(slow.YY).max()
     for name in ("YY", "YU", "UU"):
         assert np.abs(getattr(fast, name) - getattr(slow, name)).max() <= 1e-13 * scale, name
+
+
+def test_signals_side_by_side_equal_their_stack(monkeypatch):
+    """``lag_sums((y, u))`` is ``lag_sums([y, u])``, in chunks of a few blocks too."""
+    rng = np.random.default_rng(9)
+    y, u = rng.standard_normal((5000, 4)), rng.standard_normal((5000, 1))
+    z = np.hstack([y, u])
+    monkeypatch.setattr(hankel, "FFT_CHUNK_SAMPLES", 300)
+    for method in ("gemm", "fft"):
+        assert np.allclose(lag_sums((y, u), 100, method=method),
+                           lag_sums(z, 100, method=method), rtol=0, atol=1e-15 * (z * z).sum())
+    with pytest.raises(ValueError, match="one length"):
+        lag_sums((y, u[:-1]), 10)
