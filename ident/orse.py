@@ -230,16 +230,63 @@ def reduced_r(products) -> np.ndarray:
     return 0.5 * (r + r.T)
 
 
-def leading_eig(r: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
-    """The ``count`` largest eigenvalues (clipped at 0) and their vectors, descending."""
+def leading_eig(r: np.ndarray, count: int, vectors: int | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The ``count`` largest eigenvalues (clipped at 0), descending, and eigenvectors.
+
+    ``vectors`` (``count`` by default) is how many of the leading eigenvectors to
+    compute: a fit needs ``n`` of them, but reports ``N_SINGULAR_VALUES`` values. With
+    fewer vectors than values the matrix is reduced to tridiagonal form once, all its
+    eigenvalues follow from that (``dsterf``) and only the wanted vectors are computed
+    (``dstemr``, then the reduction's reflectors applied): the vectors of the clustered
+    small eigenvalues, which cost ``dsyevr`` most of its time, are never formed (400 x 400,
+    50 values, 20 vectors: about 10 ms against 12.5 ms, one thread).
+    """
     size = r.shape[0]
     count = min(int(count), size)
-    w, v = scipy.linalg.eigh(r, subset_by_index=[size - count, size - 1], check_finite=False)
-    v = v[:, ::-1]
+    want = count if vectors is None else max(0, min(int(vectors), count))
+    found = _leading_tridiagonal(r, count, want) if want < count else None
+    if found is None:
+        w, v = scipy.linalg.eigh(r, subset_by_index=[size - count, size - 1],
+                                 check_finite=False)
+        w, v = w[::-1], v[:, ::-1][:, :want]
+    else:
+        w, v = found
     # fix each vector's sign (largest entry positive) so the realised basis is reproducible
-    big = np.argmax(np.abs(v), axis=0)
-    v = v * np.sign(v[big, np.arange(v.shape[1])])
-    return np.clip(w[::-1], 0.0, None), v
+    if v.shape[1]:
+        big = np.argmax(np.abs(v), axis=0)
+        v = v * np.sign(v[big, np.arange(v.shape[1])])
+    return np.clip(w, 0.0, None), v
+
+
+def _leading_tridiagonal(r: np.ndarray, count: int, want: int
+                         ) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`leading_eig` through one tridiagonal reduction (None if LAPACK fails)."""
+    from scipy.linalg import lapack
+
+    size = r.shape[0]
+    if size < 2:
+        return None
+    lwork = int(lapack.dsytrd_lwork(size, lower=1)[0])
+    c, d, e, tau, info = lapack.dsytrd(r, lower=1, lwork=max(lwork, size))
+    if info != 0:
+        return None
+    w, info = lapack.dsterf(d, e)
+    if info != 0:
+        return None
+    values = np.sort(w)[::-1][:count]
+    if want == 0:
+        return values, np.zeros((size, 0))
+    found, _, z, info = lapack.dstemr(d, np.r_[e, 0.0], 2, 0.0, 0.0, size - want + 1, size)
+    if info != 0 or found != want:
+        return None
+    # the reflectors of the reduction (lower: Q = H(1) ... H(n-1), acting on rows 1..n-1)
+    back, _, info = lapack.dormqr("L", "N", c[1:, :-1], tau, z[1:, :want],
+                                  lwork=max(1, 64 * want))
+    if info != 0:
+        return None
+    v = np.vstack([z[:1, :want], back])
+    return values, v[:, ::-1]
 
 
 def shift_invariance(obs: np.ndarray, m: int) -> np.ndarray:
@@ -352,7 +399,7 @@ def orse(
     q = default_block_rows(order) if block_rows is None else block_rows
     check_order(order, q, y.shape[0], u.shape[1])
     r = reduced_r(hankel_products(u, y, q))
-    sv, vectors = leading_eig(r, max(order, n_singular_values))
+    sv, vectors = leading_eig(r, max(order, n_singular_values), vectors=order)
     return _realise(u, y, vectors, order, q, sv, dt, estimate_d, estimate_x0, moments(u, y))
 
 
@@ -380,7 +427,7 @@ def singular_values(
     r = reduced_r(hankel_products(u, y, q))
     if count is None or count >= r.shape[0]:
         return np.clip(np.linalg.eigvalsh(r)[::-1], 0.0, None)
-    return leading_eig(r, count)[0]
+    return leading_eig(r, count, vectors=0)[0]
 
 
 def orse_sweep(
@@ -429,7 +476,9 @@ def orse_sweep(
     decomposed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for q in sorted(set(qs)):
         want = max(max(n for n, qq in zip(orders, qs, strict=True) if qq == q), n_singular_values)
-        decomposed[q] = leading_eig(reduced_r(hankel_products(u, y, q, lags=lags)), want)
+        most = max(n for n, qq in zip(orders, qs, strict=True) if qq == q)
+        decomposed[q] = leading_eig(reduced_r(hankel_products(u, y, q, lags=lags)), want,
+                                    vectors=most)
     stats = moments(u, y)  # the least-squares statistics, shared by every order
     jobs = []
     for n, q in zip(orders, qs, strict=True):

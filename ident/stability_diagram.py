@@ -391,7 +391,7 @@ def stabilization(
     if min_count is not None:
         options = ClusterOptions(options.distance, int(min_count), options.resolution_hz)
     r = reduced_r(hankel_products(u, y, q))
-    sv, vectors = leading_eig(r, max(max(orders), N_SINGULAR_VALUES))
+    sv, vectors = leading_eig(r, max(max(orders), N_SINGULAR_VALUES), vectors=max(orders))
     m = y.shape[1]
     poles: list[list[Pole]] = []
     for n in orders:

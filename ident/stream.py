@@ -328,12 +328,13 @@ class _LagPass:
         return self._end
 
 
-def _decompose(lp: _LagPass, m: int, q: int, count: int) -> tuple[np.ndarray, np.ndarray]:
+def _decompose(lp: _LagPass, m: int, q: int, count: int, vectors: int | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
     p = lp.head.shape[1]
     full = products_from_edges(lp.lags, lp.head, lp.end, lp.n_samples, q)
     yy, yu, uu = _split(full, m, q, p - m)
     products = HankelProducts(yy, yu, uu, q, lp.n_samples - q + 1)
-    return leading_eig(reduced_r(products), count)
+    return leading_eig(reduced_r(products), count, vectors)
 
 
 def _realise(vectors, sv, order, q, m, r, dt, stats, estimate_d, estimate_x0) -> StreamFit:
@@ -422,7 +423,7 @@ def _first_pass(chunks: Chunks, orders: Sequence[int], block_rows: int | None,
     stats = moments_from_chunks(chunks, each=lp)  # one pass: statistics and lag sums
     for n in orders:
         check_order(n, q, stats.n_samples, stats.r)
-    sv, vectors = _decompose(lp, stats.m, q, max(max(orders), n_singular_values))
+    sv, vectors = _decompose(lp, stats.m, q, max(max(orders), n_singular_values), max(orders))
     return orders, q, stats, sv, vectors
 
 

@@ -132,3 +132,30 @@ def test_bad_data(exact):
         orse(u, bad, 4)
     with pytest.raises(DataError, match="samples"):
         orse(u[:-1], y, 4)
+
+
+@pytest.mark.parametrize("size, count, vectors", [
+    (400, 50, 20), (400, 50, 0), (60, 50, 7), (3, 5, 2), (1, 4, 1), (30, 30, 30), (30, 10, None),
+])
+def test_leading_eig_with_fewer_vectors_than_values_equals_eigh(size, count, vectors):
+    """The tridiagonal path (values of all, vectors of a few) against scipy's eigh."""
+    import scipy.linalg
+
+    from ident.orse import leading_eig
+
+    rng = np.random.default_rng(size + count)
+    q, _ = np.linalg.qr(rng.standard_normal((size, size)))
+    # a few separated eigenvalues over a cluster of small ones, as R has
+    spectrum = np.concatenate([np.logspace(3, 0, min(20, size)), 1e-6 * rng.random(size)])
+    r = (q * spectrum[:size]) @ q.T
+    r = 0.5 * (r + r.T)
+    values, vecs = leading_eig(r, count, vectors)
+    w, v = scipy.linalg.eigh(r)
+    k = min(count, size)
+    want_vectors = k if vectors is None else vectors
+    assert values.shape == (k,) and vecs.shape == (size, want_vectors)
+    assert np.allclose(values, np.clip(w[::-1][:k], 0, None), rtol=0, atol=1e-12 * w.max())
+    for j in range(want_vectors):  # the same vectors up to sign, largest entry positive
+        ref = v[:, -1 - j] * np.sign(v[np.argmax(np.abs(v[:, -1 - j])), -1 - j])
+        assert np.allclose(vecs[:, j], ref, atol=1e-9)
+        assert vecs[np.argmax(np.abs(vecs[:, j])), j] > 0
