@@ -155,3 +155,16 @@ def test_signals_side_by_side_equal_their_stack(monkeypatch):
                            lag_sums(z, 100, method=method), rtol=0, atol=1e-15 * (z * z).sum())
     with pytest.raises(ValueError, match="one length"):
         lag_sums((y, u[:-1]), 10)
+
+
+def test_fft_rounding_is_relative_to_each_pair_of_channels():
+    """Channels of very different sizes: each pair's sums keep their own precision (the
+    transforms are per channel, so a large channel's rounding does not leak into a small
+    one's sums)."""
+    rng = np.random.default_rng(11)
+    z = rng.standard_normal((20_000, 3)) * [1e-6, 1.0, 1e6] + [0.0, 5.0, 0.0]
+    spectral = lag_sums(z, 120, method="fft")
+    want = _explicit_lags(z, 120)
+    energy = (z * z).sum(axis=0)
+    pair_scale = np.sqrt(np.outer(energy, energy))
+    assert np.all(np.abs(spectral - want) <= 1e-14 * pair_scale)
