@@ -197,11 +197,12 @@ class SpectralLagSums:
         self.q = int(max_lag)
         self.p = int(signals)
         self.block = fft_block(self.q)
-        # acc[f] = sum_b W_b(f)^T V_b(f), W and V the real views (re, im per channel) of
-        # X_b(f) and Y_b(f), shape (L + 1, 2 p, 2 p)
-        self.acc = np.zeros((self.block + 1, 2 * self.p, 2 * self.p))
+        # acc[0, f] = sum_b W_b(f)^T W_b(f) and acc[1, f] = sum_b W_b(f)^T W_(b+1)(f), W_b
+        # the real view (re, im per channel) of X_b(f): Y_b's two terms, summed apart (two
+        # products cost less than forming Y_b), shape (2, L + 1, 2 p, 2 p)
+        self.acc = np.zeros((2, self.block + 1, 2 * self.p, 2 * self.p))
         self._spectra: np.ndarray | None = None
-        self._later: np.ndarray | None = None
+        self._product: np.ndarray | None = None
 
     def add(self, x: np.ndarray | Sequence[np.ndarray], final: bool = False):
         """Add the blocks of ``x`` (shape (n, p)) whose following block is there too.
@@ -254,7 +255,7 @@ class SpectralLagSums:
         if self._spectra is None or self._spectra.shape != shape:
             # kept between calls: fresh large arrays per chunk cost page faults
             self._spectra = np.empty(shape, dtype=complex)
-            self._later = np.empty((self.block + 1, c, self.p), dtype=complex)
+            self._product = np.empty(self.acc.shape[1:])
         # spectra[f, b] = X_b(f): frequency-major, so each frequency's blocks are one
         # contiguous matrix for the products
         spectra = self._spectra
@@ -263,16 +264,19 @@ class SpectralLagSums:
             width = part.shape[2]
             _rfft(part.transpose(1, 0, 2), size, spectra[:, :, col:col + width])
             col += width
-        later = self._later
-        np.add(spectra[0::2, :-1], spectra[0::2, 1:], out=later[0::2])
-        np.subtract(spectra[1::2, :-1], spectra[1::2, 1:], out=later[1::2])
-        self.acc += np.matmul(spectra[:, :-1].view(float).transpose(0, 2, 1), later.view(float))
+        real = spectra.view(float)  # (L + 1, c + 1, 2 p)
+        first = real[:, :-1].transpose(0, 2, 1)
+        for i, later in enumerate((real[:, :-1], real[:, 1:])):
+            np.matmul(first, later, out=self._product)
+            self.acc[i] += self._product
 
     def lags(self) -> np.ndarray:
         """``G(l)``, shape (q, p, p), of the blocks added so far."""
         import scipy.fft
 
-        acc = self.acc
+        acc = self.acc[0].copy()  # Y_b = X_b + (-1)^f X_(b+1)
+        acc[0::2] += self.acc[1, 0::2]
+        acc[1::2] -= self.acc[1, 1::2]
         cross = (acc[:, 0::2, 0::2] + acc[:, 1::2, 1::2]) + 1j * (
             acc[:, 0::2, 1::2] - acc[:, 1::2, 0::2])
         g = scipy.fft.irfft(cross, n=2 * self.block, axis=0)
