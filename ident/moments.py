@@ -102,24 +102,32 @@ def reblock(chunks: Callable[[], Iterator[tuple[np.ndarray, np.ndarray]]],
     return source
 
 
-def _block_rows(uc: np.ndarray, yc: np.ndarray) -> np.ndarray:
-    """A piece ``(u, y)`` as zero-padded blocks, one per row: shape (blocks, (r + m) L),
-    row ``b`` holding each channel's ``L`` samples of block ``b`` in turn (one copy)."""
-    k, r = uc.shape
-    c = r + yc.shape[1]
-    n_blocks = -(-k // BLOCK)
-    z = np.zeros((n_blocks * BLOCK, c))
-    z[:k, :r] = uc
-    z[:k, r:] = yc
-    return np.ascontiguousarray(z.reshape(n_blocks, BLOCK, c).transpose(0, 2, 1)).reshape(
-        n_blocks, c * BLOCK)
+def _segments(uc: np.ndarray, yc: np.ndarray) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """A piece ``(u, y)`` cut into blocks of :data:`BLOCK` samples, shapes (nb, L, r) and
+    (nb, L, m): the whole blocks as views of the piece (no copy), then a partial last
+    block, zero-padded, as a segment of its own."""
+    k = uc.shape[0]
+    whole = k // BLOCK
+    if whole:
+        stop = whole * BLOCK
+        yield (uc[:stop].reshape(whole, BLOCK, uc.shape[1]),
+               yc[:stop].reshape(whole, BLOCK, yc.shape[1]))
+    if k > whole * BLOCK:
+        ut = np.zeros((1, BLOCK, uc.shape[1]))
+        yt = np.zeros((1, BLOCK, yc.shape[1]))
+        ut[0, : k - whole * BLOCK] = uc[whole * BLOCK:]
+        yt[0, : k - whole * BLOCK] = yc[whole * BLOCK:]
+        yield ut, yt
 
 
-def _channels(rows: np.ndarray, r: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`_block_rows` as views ``(u blocks, y blocks, all)``, shapes (c, blocks, L)."""
-    n_blocks = rows.shape[0]
-    xb = rows.reshape(n_blocks, -1, BLOCK).transpose(1, 0, 2)
-    return xb[:r], xb[r:], xb
+def _as_piece(uc, yc) -> tuple[np.ndarray, np.ndarray]:
+    uc = np.ascontiguousarray(uc, dtype=float)
+    yc = np.ascontiguousarray(yc, dtype=float)
+    return uc.reshape(len(uc), -1), yc.reshape(len(yc), -1)
+
+
+#: rows per slice of the plain sums in :func:`moments_from_chunks` (temporaries in cache)
+SLICE = 16_384
 
 
 @dataclass(frozen=True)
@@ -159,8 +167,6 @@ class Moments:
     within_uy: np.ndarray = field(repr=False)
     chunks: Chunks = field(repr=False)
     layout: dict = field(repr=False)
-    #: the pieces already cut into blocks (records held in memory: no re-blocking per order)
-    blocked: list | None = field(default=None, repr=False, compare=False)
     #: ``sum_b u_b u_b^T`` over the record's blocks (the last zero-padded), shape (r, L, r, L)
     block_uu: np.ndarray | None = field(default=None, repr=False, compare=False)
     #: :meth:`evaluate`'s rows already computed, by ``(pole, with_free)`` (a pass saved
@@ -168,17 +174,10 @@ class Moments:
     memo: dict = field(default_factory=dict, repr=False, compare=False)
 
     def _pieces(self):
-        """``(u blocks, y blocks, both)`` of every piece, shapes (r, nb, L), (m, nb, L) and
-        (r + m, nb, L) (views of one array)."""
-        r = self.r
-        if self.blocked is not None:
-            for rows in self.blocked:
-                yield _channels(rows, r)
-            return
+        """The record's blocks, ``(u, y)`` of shapes (nb, L, r), (nb, L, m) per segment
+        (:func:`_segments`: views of the pieces but for a partial last block)."""
         for uc, yc in self.chunks():
-            uc = np.asarray(uc, dtype=float).reshape(len(uc), -1)
-            yc = np.asarray(yc, dtype=float).reshape(len(yc), -1)
-            yield _channels(_block_rows(uc, yc), r)
+            yield from _segments(*_as_piece(uc, yc))
 
     @property
     def r(self) -> int:
@@ -230,41 +229,46 @@ class Moments:
         free_u = np.zeros((p, r), complex)
         free_y = np.zeros((p, m), complex)
         last_state = np.zeros((p, r), complex)
-        last_block = np.zeros((r, span))
-        # sums over blocks first, as products with the record's long axis inside (BLAS at
-        # its best): M[c, t, s, p] = sum_b x_c(b, t) h_b(lam_p, s); then sum_t lam_p^t M
-        # (the same sums as sum_b h_b sum_t lam^t x_b(t), in another order)
-        m_h = np.zeros((r + m, span, 2 * r * p))
-        m_free = np.zeros((r + m, span, 2 * p)) if with_free else None
-        for ub, _, xb in self._pieces():  # (r, nb, L), (r + m, nb, L)
-            nb = ub.shape[1]
-            rev = _gemm(ub, both_rev, p)  # sum_j lam^(L-1-j) u_b(j)
-            # h at every block start: H_{b+1} = lam^L H_b + rev_b (a recursion over blocks)
+        last_block = np.zeros((span, r))
+        m_u = np.zeros((span * r, 2 * r * p))
+        m_y = np.zeros((span * m, 2 * r * p))
+        f_u = np.zeros((span * r, 2 * p)) if with_free else None
+        f_y = np.zeros((span * m, 2 * p)) if with_free else None
+        for ub, yb in self._pieces():  # (nb, L, r), (nb, L, m)
+            nb = ub.shape[0]
+            # h at every block start: H_{b+1} = lam^L H_b + rev_b (a recursion over blocks),
+            # rev_b = sum_j lam^(L-1-j) u_b(j)
             h = np.empty((nb, r, p), complex)
+            rev = np.empty((nb, r, p), complex)
             for s in range(r):
-                h[:, s, :] = _block_recursion(step, rev[s], state[:, s])
+                both = ub[:, :, s] @ both_rev
+                rev[:, s, :] = both[:, :p] + 1j * both[:, p:]
+                h[:, s, :] = _block_recursion(step, rev[:, s, :], state[:, s])
             h2 = np.concatenate([h.real.reshape(nb, r * p), h.imag.reshape(nb, r * p)], axis=1)
+            u_flat, y_flat = ub.reshape(nb, span * r), yb.reshape(nb, span * m)
             # a growing pole's sums overflow to inf: the Gram check then falls back to QR
             with np.errstate(over="ignore", invalid="ignore"):
-                m_h += np.matmul(xb.transpose(0, 2, 1), h2)
+                m_u += u_flat.T @ h2
+                m_y += y_flat.T @ h2
             if with_free:
                 with np.errstate(over="ignore", under="ignore", invalid="ignore"):
                     lead = start_pow[None, :] * np.power(step[None, :], np.arange(nb)[:, None])
                     start_pow = start_pow * np.power(step, nb)
-                    m_free += np.matmul(xb.transpose(0, 2, 1),
-                                        np.concatenate([lead.real, lead.imag], axis=1))
+                    lead2 = np.concatenate([lead.real, lead.imag], axis=1)
+                    f_u += u_flat.T @ lead2
+                    f_y += y_flat.T @ lead2
             last_state = h[-1].T  # (p, r)
-            last_block = ub[:, -1, :]
-            state = step[:, None] * last_state + rev[:, -1, :].T
-        mh = (m_h[:, :, : r * p] + 1j * m_h[:, :, r * p:]).reshape(r + m, span, r, p)
-        ph = np.einsum("tp,ctsp->psc", powers, mh)  # (p, r, r + m)
-        ph_u += ph[:, :, :r]
-        ph_y += ph[:, :, r:]
+            last_block = ub[-1]  # (L, r)
+            state = step[:, None] * last_state + rev[-1].T
+        # M[t, c, s, p] = sum_b x_c(b, t) h_b(lam_p, s); then sum_t lam_p^t M (the same sums
+        # as sum_b h_b sum_t lam^t x_b(t), in another order: the long axis inside BLAS)
+        for mat, width, out in ((m_u, r, ph_u), (m_y, m, ph_y)):
+            mh = (mat[:, : r * p] + 1j * mat[:, r * p:]).reshape(span, width, r, p)
+            out += np.einsum("tp,tcsp->psc", powers, mh)
         if with_free:
-            mf = m_free[:, :, :p] + 1j * m_free[:, :, p:]  # (r + m, L, p)
-            fr = np.einsum("tp,ctp->pc", powers, mf)
-            free_u += fr[:, :r]
-            free_y += fr[:, r:]
+            for mat, width, out in ((f_u, r, free_u), (f_y, m, free_y)):
+                mf = (mat[:, :p] + 1j * mat[:, p:]).reshape(span, width, p)
+                out += np.einsum("tp,tcp->pc", powers, mf)
         # the sums inside the blocks: sum_l lam^(l-1) within(l)
         inside = np.zeros((p, span), complex)
         inside[:, 1:] = powers[:-1].T
@@ -274,7 +278,7 @@ class Moments:
         tail = (self.n_samples - 1) % span
         last = powers[tail][:, None] * last_state
         if tail:
-            last = last + np.einsum("sj,jp->ps", last_block[:, :tail], reverse[span - tail:])
+            last = last + np.einsum("js,jp->ps", last_block[:tail], reverse[span - tail:])
         cols = [ph_u.reshape(p, r * r), ph_y.reshape(p, r * m), last]
         if with_free:
             cols += [free_u, free_y]
@@ -334,15 +338,15 @@ class Moments:
         gram = self.block_uu.copy()  # (r, L, r, L), whole blocks only once the last is out
         mats = _block_kernels(kinds, powers)  # (atoms, L, L): K
         seen = 0
-        for ub, _, _ in self._pieces():
-            nb = ub.shape[1]
+        for ub, _ in self._pieces():  # (nb, L, r)
+            nb = ub.shape[0]
             lead = np.zeros((n_atoms, nb), complex)
             if h_idx.size:
                 rev = np.empty((nb, h_idx.size), complex)
                 for s in np.unique(src[h_idx]):
                     cols = np.flatnonzero(src[h_idx] == s)
                     back = powers[::-1][:, h_idx[cols]]
-                    rev[:, cols] = ub[s] @ back.real + 1j * (ub[s] @ back.imag)
+                    rev[:, cols] = ub[:, :, s] @ back.real + 1j * (ub[:, :, s] @ back.imag)
                 with np.errstate(over="ignore", invalid="ignore"):
                     starts = _block_recursion(step[h_idx], rev, state)  # (nb, atoms h)
                     state = step[h_idx] * starts[-1] + rev[-1]
@@ -357,10 +361,10 @@ class Moments:
             with np.errstate(over="ignore", invalid="ignore"):
                 ab += np.einsum("ib,ib->i", lead[ia, :whole], lead[ib, :whole])
                 for s in range(r):
-                    part = ub[s, :whole]
+                    part = ub[:whole, :, s]
                     v[:, s] += lead[:, :whole].real @ part + 1j * (lead[:, :whole].imag @ part)
             if whole < nb:  # the partial last block, sample by sample
-                last_u = ub[:, -1, :]
+                last_u = ub[-1].T  # (r, L)
                 gram -= np.einsum("sj,tk->sjtk", last_u, last_u)
                 x = lead[:, -1][:, None] * powers.T  # (atoms, L): A lam^t
                 x = x + np.matmul(mats, last_u[src][:, :, None])[:, :, 0]
@@ -390,13 +394,6 @@ def _block_kernels(kinds: np.ndarray, powers: np.ndarray) -> np.ndarray:
     mats[h] = np.where(below[None], powers[expo][:, :, h].transpose(2, 0, 1), 0.0)
     mats[kinds == "u"] = np.eye(span)
     return mats
-
-
-def _gemm(xb: np.ndarray, mat: np.ndarray, p: int) -> np.ndarray:
-    """Blocks (c, nb, L) times ``[Re V, Im V]`` (L, 2p), as complex (c, nb, p)."""
-    c, nb, span = xb.shape
-    out = xb.reshape(-1, span) @ mat
-    return (out[:, :p] + 1j * out[:, p:]).reshape(c, nb, p)
 
 
 #: blocks per group in :func:`_block_recursion`
@@ -453,51 +450,61 @@ def moments_from_chunks(chunks: Chunks,
 
     Memory is bounded by the pieces' size, not by the record's length. ``each`` is
     called with every piece as well (another accumulation sharing the pass).
-    ``keep_blocks`` keeps the pieces cut into blocks for :meth:`Moments.evaluate` (for a
-    record held in memory anyway: about its size again, saved on every order).
+    ``keep_blocks`` is accepted for callers of earlier versions and changes nothing: the
+    blocks are views of the pieces, so :meth:`Moments.evaluate` cuts them again for free.
     """
-    kept = [] if keep_blocks else None
+    del keep_blocks
     total = 0
     uu = uy = yy = ysum = within_uu = within_uy = shift = last_u = block_uu = None
+    span = BLOCK
     for uc, yc in chunks():
-        uc = np.asarray(uc, dtype=float)
-        yc = np.asarray(yc, dtype=float)
+        uc, yc = _as_piece(uc, yc)
         if uu is None:
             r, m = uc.shape[1], yc.shape[1]
             uu, uy = np.zeros((r, r)), np.zeros((r, m))
             yy, ysum = np.zeros(m), np.zeros(m)
-            within_uu, within_uy = np.zeros((BLOCK, r, r)), np.zeros((BLOCK, r, m))
-            block_uu = np.zeros((r, BLOCK, r, BLOCK))
+            within_uu, within_uy = np.zeros((span, r, r)), np.zeros((span, r, m))
+            block_uu = np.zeros((r, span, r, span))
             shift = yc[0].copy()  # centred sums about the first sample (no cancellation)
             ysq = np.zeros(m)
+            ones = np.ones(SLICE)
         if uc.shape[0] == 0:
             continue
         if each is not None:
             each(uc, yc)
-        rows = _block_rows(uc, yc)  # (nb, (r + m) L)
-        if kept is not None:
-            kept.append(rows)
-        yy += np.diag(yc.T @ yc)
-        d = yc - shift
-        ysum += np.ones(d.shape[0]) @ d  # (a sum along the first axis is slow in numpy)
-        ysq += np.diag(d.T @ d)
-        left = rows[:, : r * BLOCK]
-        prod = (left.T @ rows).reshape(r, BLOCK, r + m, BLOCK)  # [s, j, c, j']
-        block_uu += prod[:, :, :r, :]
-        same = prod.diagonal(axis1=1, axis2=3).sum(axis=-1)  # lag 0: sum_k u_s(k) v_c(k)
-        uu += same[:, :r]
-        uy += same[:, r:]
-        for lag in range(1, BLOCK):
-            diag = prod.diagonal(offset=lag, axis1=1, axis2=3).sum(axis=-1)  # (r, r + m)
-            within_uu[lag] += diag[:, :r]
-            within_uy[lag] += diag[:, r:]
+        # the output's plain and centred sums, in slices (small temporaries, no page faults)
+        for a in range(0, yc.shape[0], SLICE):
+            ys = yc[a:a + SLICE]
+            yy += np.diag(ys.T @ ys)
+            d = ys - shift
+            ysum += ones[: d.shape[0]] @ d  # (a sum along the first axis is slow in numpy)
+            ysq += np.diag(d.T @ d)
+        half = span // 2
+        for ub, yb in _segments(uc, yc):  # (nb, L, r), (nb, L, m)
+            u_flat = ub.reshape(ub.shape[0], span * r)
+            y_flat = yb.reshape(yb.shape[0], span * m)
+            # [j, s, j', c] = sum_b u_s(b, j) v_c(b, j'): every lag inside the blocks
+            puu = (u_flat.T @ u_flat).reshape(span, r, span, r)
+            block_uu += puu.transpose(1, 0, 3, 2)
+            uu += puu.diagonal(axis1=0, axis2=2).sum(axis=-1)  # lag 0: the plain sums
+            # the outputs only at lags >= 0: the first half of each block against all of
+            # it, the second half against the second half (3/4 of the full product)
+            early = (u_flat[:, : half * r].T @ y_flat).reshape(half, r, span, m)
+            late = (u_flat[:, half * r:].T @ y_flat[:, half * m:]).reshape(half, r, half, m)
+            uy += (early.diagonal(axis1=0, axis2=2).sum(axis=-1)
+                   + late.diagonal(axis1=0, axis2=2).sum(axis=-1))
+            for lag in range(1, span):
+                within_uu[lag] += puu.diagonal(offset=lag, axis1=0, axis2=2).sum(axis=-1)
+                within_uy[lag] += early.diagonal(offset=lag, axis1=0, axis2=2).sum(axis=-1)
+                if lag < half:
+                    within_uy[lag] += late.diagonal(offset=lag, axis1=0, axis2=2).sum(axis=-1)
         total += uc.shape[0]
         last_u = uc[-1].copy()
     if uu is None or total == 0:
         raise ValueError("the record is empty")
     centred = ysq - ysum * ysum / total
     return Moments(total, uu, uy, yy, np.maximum(centred, 0.0), last_u, within_uu, within_uy,
-                   chunks, _layout(uu.shape[0], uy.shape[1]), kept, block_uu)
+                   chunks, _layout(uu.shape[0], uy.shape[1]), block_uu)
 
 
 def moments(u: np.ndarray, y: np.ndarray) -> Moments:
@@ -522,4 +529,4 @@ def moments(u: np.ndarray, y: np.ndarray) -> Moments:
     """
     u = np.asarray(u, dtype=float)
     y = np.asarray(y, dtype=float)
-    return moments_from_chunks(in_memory(u, y), keep_blocks=True)
+    return moments_from_chunks(in_memory(u, y))
