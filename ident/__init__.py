@@ -31,6 +31,10 @@ import sys
 import types
 from typing import TYPE_CHECKING, Any
 
+from ._malloc import keep_freed_memory
+
+keep_freed_memory()  # arrays freed between passes are reused, not faulted in again
+
 #: where each public name lives: ``ident.NAME`` imports its module on first use, so
 #: ``import ident`` (and ``ident --help``) does not pay for numpy, scipy and every submodule
 _LAZY = {

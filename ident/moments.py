@@ -230,45 +230,47 @@ class Moments:
         free_y = np.zeros((p, m), complex)
         last_state = np.zeros((p, r), complex)
         last_block = np.zeros((span, r))
-        m_u = np.zeros((span * r, 2 * r * p))
-        m_y = np.zeros((span * m, 2 * r * p))
-        f_u = np.zeros((span * r, 2 * p)) if with_free else None
-        f_y = np.zeros((span * m, 2 * p)) if with_free else None
+        m_u = np.zeros((2 * r * p, span * r))
+        m_y = np.zeros((2 * r * p, span * m))
+        f_u = np.zeros((2 * p, span * r)) if with_free else None
+        f_y = np.zeros((2 * p, span * m)) if with_free else None
         for ub, yb in self._pieces():  # (nb, L, r), (nb, L, m)
             nb = ub.shape[0]
             # h at every block start: H_{b+1} = lam^L H_b + rev_b (a recursion over blocks),
             # rev_b = sum_j lam^(L-1-j) u_b(j)
-            h = np.empty((nb, r, p), complex)
-            rev = np.empty((nb, r, p), complex)
+            h = np.empty((2, r, p, nb))  # real and imaginary parts, pole-major
+            rev_end = np.empty((p, r), complex)
             for s in range(r):
-                both = ub[:, :, s] @ both_rev
-                rev[:, s, :] = both[:, :p] + 1j * both[:, p:]
-                h[:, s, :] = _block_recursion(step, rev[:, s, :], state[:, s])
-            h2 = np.concatenate([h.real.reshape(nb, r * p), h.imag.reshape(nb, r * p)], axis=1)
+                both = both_rev.T @ ub[:, :, s].T  # (2p, nb): sum_j lam^(L-1-j) u_b(j)
+                rev = both[:p] + 1j * both[p:]
+                hs = _block_recursion(step, rev, state[:, s])  # (p, nb)
+                h[0, s], h[1, s] = hs.real, hs.imag
+                last_state[:, s] = hs[:, -1]
+                rev_end[:, s] = rev[:, -1]
+            h2 = h.reshape(2 * r * p, nb)  # rows: Re (s, p), then Im (s, p)
             u_flat, y_flat = ub.reshape(nb, span * r), yb.reshape(nb, span * m)
             # a growing pole's sums overflow to inf: the Gram check then falls back to QR
             with np.errstate(over="ignore", invalid="ignore"):
-                m_u += u_flat.T @ h2
-                m_y += y_flat.T @ h2
+                m_u += h2 @ u_flat
+                m_y += h2 @ y_flat
             if with_free:
                 with np.errstate(over="ignore", under="ignore", invalid="ignore"):
-                    lead = start_pow[None, :] * np.power(step[None, :], np.arange(nb)[:, None])
+                    lead = start_pow[:, None] * np.power(step[:, None], np.arange(nb)[None, :])
                     start_pow = start_pow * np.power(step, nb)
-                    lead2 = np.concatenate([lead.real, lead.imag], axis=1)
-                    f_u += u_flat.T @ lead2
-                    f_y += y_flat.T @ lead2
-            last_state = h[-1].T  # (p, r)
+                    lead2 = np.concatenate([lead.real, lead.imag])  # (2p, nb)
+                    f_u += lead2 @ u_flat
+                    f_y += lead2 @ y_flat
             last_block = ub[-1]  # (L, r)
-            state = step[:, None] * last_state + rev[-1].T
+            state = step[:, None] * last_state + rev_end
         # M[t, c, s, p] = sum_b x_c(b, t) h_b(lam_p, s); then sum_t lam_p^t M (the same sums
         # as sum_b h_b sum_t lam^t x_b(t), in another order: the long axis inside BLAS)
         for mat, width, out in ((m_u, r, ph_u), (m_y, m, ph_y)):
-            mh = (mat[:, : r * p] + 1j * mat[:, r * p:]).reshape(span, width, r, p)
-            out += np.einsum("tp,tcsp->psc", powers, mh)
+            mh = (mat[: r * p] + 1j * mat[r * p:]).reshape(r, p, span, width)
+            out += np.einsum("tp,sptc->psc", powers, mh)
         if with_free:
             for mat, width, out in ((f_u, r, free_u), (f_y, m, free_y)):
-                mf = (mat[:, :p] + 1j * mat[:, p:]).reshape(span, width, p)
-                out += np.einsum("tp,tcp->pc", powers, mf)
+                mf = (mat[:p] + 1j * mat[p:]).reshape(p, span, width)
+                out += np.einsum("tp,ptc->pc", powers, mf)
         # the sums inside the blocks: sum_l lam^(l-1) within(l)
         inside = np.zeros((p, span), complex)
         inside[:, 1:] = powers[:-1].T
@@ -342,15 +344,16 @@ class Moments:
             nb = ub.shape[0]
             lead = np.zeros((n_atoms, nb), complex)
             if h_idx.size:
-                rev = np.empty((nb, h_idx.size), complex)
+                rev = np.empty((h_idx.size, nb), complex)
                 for s in np.unique(src[h_idx]):
                     cols = np.flatnonzero(src[h_idx] == s)
-                    back = powers[::-1][:, h_idx[cols]]
-                    rev[:, cols] = ub[:, :, s] @ back.real + 1j * (ub[:, :, s] @ back.imag)
+                    back = powers[::-1][:, h_idx[cols]].T  # (atoms, L)
+                    us = ub[:, :, s].T  # (L, nb)
+                    rev[cols] = back.real @ us + 1j * (back.imag @ us)
                 with np.errstate(over="ignore", invalid="ignore"):
-                    starts = _block_recursion(step[h_idx], rev, state)  # (nb, atoms h)
-                    state = step[h_idx] * starts[-1] + rev[-1]
-                lead[h_idx] = starts.T
+                    starts = _block_recursion(step[h_idx], rev, state)  # (atoms h, nb)
+                    state = step[h_idx] * starts[:, -1] + rev[:, -1]
+                lead[h_idx] = starts
             if g_idx.size:
                 with np.errstate(over="ignore", under="ignore", invalid="ignore"):
                     lead[g_idx] = (start_pow[:, None]
@@ -401,46 +404,60 @@ GROUP = 32
 
 
 def _block_recursion(step: np.ndarray, drive: np.ndarray, start: np.ndarray) -> np.ndarray:
-    """``H_0 = start``, ``H_{b+1} = step H_b + drive_b``: every ``H_b``, shape (nb, p).
+    """``H_0 = start``, ``H_{b+1} = step H_b + drive_b``: every ``H_b``, shape (p, nb).
 
-    In groups of :data:`GROUP` blocks: inside a group the recursion is a small
-    triangular product (every pole at once), and only the group starts are carried
-    one after the other.
+    ``drive`` is pole-major, shape (p, nb). In groups of :data:`GROUP` blocks: inside a
+    group the recursion is a small triangular product (every pole at once), and only
+    the group starts are carried one after the other.
     """
-    nb, p = drive.shape
+    p, nb = drive.shape
+    s = np.asarray(start, dtype=complex)
     if nb <= GROUP:  # a short record: the recursion itself, every pole at once
-        out = np.empty((nb, p), complex)
-        s = np.asarray(start, dtype=complex)
+        out = np.empty((p, nb), complex)
         with np.errstate(over="ignore", invalid="ignore"):
             for b in range(nb):
-                out[b] = s
-                s = step * s + drive[b]
+                out[:, b] = s
+                s = step * s + drive[:, b]
         return out
     n_groups = -(-nb // GROUP)
-    padded = np.zeros((n_groups * GROUP, p), complex)
-    padded[:nb] = drive
-    grouped = padded.reshape(n_groups, GROUP, p).transpose(2, 1, 0)  # (p, G, groups)
-    i = np.arange(GROUP + 1)[:, None]
-    j = np.arange(GROUP)[None, :]
+    padded = np.zeros((p, n_groups * GROUP), complex)
+    padded[:, :nb] = drive
+    grouped = padded.reshape(p, n_groups, GROUP)  # (p, groups, G), a view
+    i = np.arange(GROUP + 1)[None, :]
+    j = np.arange(GROUP)[:, None]
     with np.errstate(over="ignore", under="ignore", invalid="ignore"):
-        expo = np.where(j < i, i - 1 - j, 0)
+        expo = np.where(j < i, i - 1 - j, 0)  # (G, G+1)
         lead = np.power(step[:, None], np.arange(GROUP + 1)[None, :])  # (p, G+1)
-        tri = np.where((j < i)[None], lead[:, expo], 0.0)  # (p, G+1, G): step^(i-1-j)
+        tri = np.where((j < i)[None], lead[:, expo], 0.0)  # (p, G, G+1): step^(i-1-j)
     with np.errstate(over="ignore", invalid="ignore"):  # a growing pole: inf, caught later
-        partial = tri @ grouped  # (p, G+1, groups): sum_{j<i} step^(i-1-j) drive_(g, j)
-    starts = np.empty((p, n_groups), complex)
-    s = np.asarray(start, dtype=complex)
-    for g in range(n_groups):
-        starts[:, g] = s
-        s = lead[:, GROUP] * s + partial[:, GROUP, g]
-    h = lead[:, :GROUP, None] * starts[:, None, :] + partial[:, :GROUP, :]  # (p, G, groups)
-    return h.transpose(2, 1, 0).reshape(n_groups * GROUP, p)[:nb]
+        partial = grouped @ tri  # (p, groups, G+1): sum_{j<i} step^(i-1-j) drive_(g, j)
+        starts = np.empty((p, n_groups), complex)
+        for g in range(n_groups):
+            starts[:, g] = s
+            s = lead[:, GROUP] * s + partial[:, g, GROUP]
+        h = starts[:, :, None] * lead[:, None, :GROUP] + partial[:, :, :GROUP]  # (p, groups, G)
+    return h.reshape(p, n_groups * GROUP)[:, :nb]
 
 
 def _layout(r: int, m: int) -> dict[str, slice]:
     a = r * r + r * m
     return {"ruu": slice(0, r * r), "ruy": slice(r * r, a), "last": slice(a, a + r),
             "u": slice(a + r, a + 2 * r), "y": slice(a + 2 * r, a + 2 * r + m)}
+
+
+def _lag_diagonals(prod: np.ndarray, n_lags: int) -> np.ndarray:
+    """``out[l] = sum_j prod[j, :, j + l, :]`` for ``l < n_lags`` (terms inside ``prod``).
+
+    ``prod`` has shape (J, a, J', b); the result (n_lags, a, b). One strided view of the
+    zero-padded products walks every diagonal at once.
+    """
+    j, a, jp, b = prod.shape
+    padded = np.zeros((j, a, jp + n_lags, b))
+    padded[:, :, :jp] = prod
+    s0, s1, s2, s3 = padded.strides
+    view = np.lib.stride_tricks.as_strided(padded, shape=(n_lags, a, b, j),
+                                           strides=(s2, s1, s3, s0 + s2), writeable=False)
+    return view.sum(axis=-1)
 
 
 def moments_from_chunks(chunks: Chunks,
@@ -486,18 +503,17 @@ def moments_from_chunks(chunks: Chunks,
             # [j, s, j', c] = sum_b u_s(b, j) v_c(b, j'): every lag inside the blocks
             puu = (u_flat.T @ u_flat).reshape(span, r, span, r)
             block_uu += puu.transpose(1, 0, 3, 2)
-            uu += puu.diagonal(axis1=0, axis2=2).sum(axis=-1)  # lag 0: the plain sums
             # the outputs only at lags >= 0: the first half of each block against all of
             # it, the second half against the second half (3/4 of the full product)
             early = (u_flat[:, : half * r].T @ y_flat).reshape(half, r, span, m)
             late = (u_flat[:, half * r:].T @ y_flat[:, half * m:]).reshape(half, r, half, m)
-            uy += (early.diagonal(axis1=0, axis2=2).sum(axis=-1)
-                   + late.diagonal(axis1=0, axis2=2).sum(axis=-1))
-            for lag in range(1, span):
-                within_uu[lag] += puu.diagonal(offset=lag, axis1=0, axis2=2).sum(axis=-1)
-                within_uy[lag] += early.diagonal(offset=lag, axis1=0, axis2=2).sum(axis=-1)
-                if lag < half:
-                    within_uy[lag] += late.diagonal(offset=lag, axis1=0, axis2=2).sum(axis=-1)
+            by_lag_uu = _lag_diagonals(puu, span)  # lag 0: the plain sums
+            by_lag_uy = _lag_diagonals(early, span)
+            by_lag_uy[:half] += _lag_diagonals(late, half)
+            uu += by_lag_uu[0]
+            uy += by_lag_uy[0]
+            within_uu[1:] += by_lag_uu[1:]
+            within_uy[1:] += by_lag_uy[1:]
         total += uc.shape[0]
         last_u = uc[-1].copy()
     if uu is None or total == 0:
@@ -527,6 +543,7 @@ def moments(u: np.ndarray, y: np.ndarray) -> Moments:
     >>> bool(np.isclose(values[0, mo.layout["last"]][0], h[-1]))
     True
     """
-    u = np.asarray(u, dtype=float)
-    y = np.asarray(y, dtype=float)
+    # C order once: every pass then cuts its blocks as views (no copy per pass)
+    u = np.ascontiguousarray(u, dtype=float)
+    y = np.ascontiguousarray(y, dtype=float)
     return moments_from_chunks(in_memory(u, y))
