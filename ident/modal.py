@@ -213,21 +213,17 @@ class ModalForm:
         """
         n = self.n
         a = np.zeros((n, n))
+        first, second, reals = _pair_index(self.modes)
+        lam = np.asarray(self.lam)
+        bm, cm = np.asarray(self.B), np.asarray(self.C)
+        a[first, first] = a[second, second] = lam[first].real
+        a[first, second], a[second, first] = -lam[first].imag, lam[first].imag
+        a[reals, reals] = lam[reals].real
         b = np.zeros((n, self.r))
+        b[first], b[second], b[reals] = bm[first].real, bm[first].imag, bm[reals].real
         c = np.zeros((self.m, n))
-        for mode in self.modes:
-            if mode.is_pair:
-                i, j = mode.index
-                lam = self.lam[i]
-                a[i, i] = a[j, j] = lam.real
-                a[i, j], a[j, i] = -lam.imag, lam.imag
-                b[i], b[j] = self.B[i].real, self.B[i].imag
-                c[:, i], c[:, j] = 2 * self.C[:, i].real, -2 * self.C[:, i].imag
-            else:
-                (i,) = mode.index
-                a[i, i] = self.lam[i].real
-                b[i] = self.B[i].real
-                c[:, i] = self.C[:, i].real
+        c[:, first], c[:, second] = 2 * cm[:, first].real, -2 * cm[:, first].imag
+        c[:, reals] = cm[:, reals].real
         return a, b, c, np.array(self.D, dtype=float)
 
 
@@ -236,6 +232,34 @@ def _make_mode(label: str, index: tuple[int, ...], lam: complex, dt: float) -> M
         freq, zeta = freq_damping(lam, dt)
         return Mode(label, index, complex(lam), freq, zeta)
     return Mode(label, index, complex(lam.real), None, None)
+
+
+def _eig(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues and right eigenvectors of a real square matrix, complex (LAPACK dgeev
+    directly: ``numpy.linalg.eig`` less its wrapper, which costs a small model as much)."""
+    from scipy.linalg import lapack
+
+    wr, wi, _, vr, info = lapack.dgeev(a, compute_vl=0, compute_vr=1)
+    if info != 0 or not (np.all(np.isfinite(wr)) and np.all(np.isfinite(wi))):
+        w, v = np.linalg.eig(a)  # raises LinAlgError as numpy does
+        return np.asarray(w, dtype=complex), np.asarray(v, dtype=complex)
+    w = wr + 1j * wi
+    v = vr.astype(complex)
+    # a conjugate pair's vectors are columns (re, im) of vr, the first for +im
+    k = np.flatnonzero(wi > 0)
+    v[:, k] = vr[:, k] + 1j * vr[:, k + 1]
+    v[:, k + 1] = np.conj(v[:, k])
+    return w, v
+
+
+def _singular_values(x: np.ndarray) -> np.ndarray:
+    """Singular values of a complex matrix, descending (LAPACK zgesdd directly)."""
+    from scipy.linalg import lapack
+
+    _, s, _, info = lapack.zgesdd(x, compute_uv=0)
+    if info != 0:
+        return np.linalg.svd(x, compute_uv=False)
+    return s
 
 
 def eigen_modal(a: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, tuple[Mode, ...]]:
@@ -257,9 +281,7 @@ def eigen_modal(a: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, tuple
     n = a.shape[0]
     if n == 0:
         return np.zeros(0, complex), np.zeros((0, 0), complex), ()
-    w, v = np.linalg.eig(a)
-    w = np.asarray(w, dtype=complex)
-    v = np.asarray(v, dtype=complex)
+    w, v = _eig(a)
     fd = {int(i): freq_damping(w[i], dt) for i in np.flatnonzero(w.imag > 0)}
     pos = sorted(fd, key=lambda i: (-fd[i][0], -abs(w[i])))
     real = sorted(np.flatnonzero(w.imag == 0).tolist(), key=lambda i: -abs(w[i]))
@@ -276,7 +298,7 @@ def eigen_modal(a: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, tuple
              for k, i in zip(range(0, n_pair, 2), pos, strict=True)]
     modes += [Mode(f"{k + 1}", (k,), complex(w[i].real), None, None)
               for k, i in zip(range(n_pair, n), real, strict=True)]
-    sv = np.linalg.svd(psi, compute_uv=False)  # the 2-norm condition number
+    sv = _singular_values(psi)  # the 2-norm condition number
     cond = sv[0] / sv[-1] if sv[-1] > 0 else np.inf
     if not np.isfinite(cond) or cond > MAX_EIGVEC_COND:
         raise ModelFileError(
