@@ -87,11 +87,30 @@ def _lstsq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     without equilibration the rank cut-off, relative to the largest singular value,
     would discard the small but well-determined ones.
     """
-    norms = np.linalg.norm(a, axis=0)
+    norms = np.sqrt(np.einsum("ij,ij->j", a, a))
     norms[norms == 0] = 1.0
     # gelsy: QR with column pivoting, rank-revealing like the SVD but a few times cheaper
-    theta = scipy.linalg.lstsq(a / norms, b, lapack_driver="gelsy", check_finite=False)[0]
+    # (LAPACK directly: scipy.linalg.lstsq's checks cost a small problem as much again)
+    theta = _gelsy(a / norms, b)
     return theta / (norms if b.ndim == 1 else norms[:, None])
+
+
+def _gelsy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Minimum-norm least squares by LAPACK ``dgelsy`` (``scipy.linalg.lstsq``'s driver and
+    rank cut-off, ``rcond = eps``)."""
+    m, n = a.shape
+    vector = b.ndim == 1
+    rhs = b[:, None] if vector else b
+    nrhs = rhs.shape[1]
+    work = np.zeros((max(m, n), nrhs))
+    work[:m] = rhs
+    gelsy, gelsy_lwork = scipy.linalg.lapack.get_lapack_funcs(("gelsy", "gelsy_lwork"), (a,))
+    lwork = int(gelsy_lwork(m, n, nrhs, np.finfo(float).eps)[0])
+    jptv = np.zeros(n, dtype=np.int32)
+    _, x, _, _, info = gelsy(a, work, jptv, np.finfo(float).eps, lwork)
+    if info != 0:  # not reached for finite input; the checked path says why
+        return scipy.linalg.lstsq(a, b, lapack_driver="gelsy", check_finite=False)[0]
+    return x[:n, 0] if vector else x[:n]
 
 
 def negligible(lam: complex, n_samples: int) -> bool:
@@ -175,8 +194,10 @@ class _Design:
 
     def _weights(self) -> np.ndarray:
         w = np.zeros((self.m, self.n_params, self.n_rows))
-        for j, t, vec in self.entries:
-            w[:, j, t] += vec
+        if self.entries:
+            js, ts, vecs = zip(*self.entries, strict=True)
+            # entries never repeat a (j, t): one scattered assignment
+            w[:, np.array(js), np.array(ts)] = np.array(vecs, dtype=float).T
         return w
 
     def basis(self, u: np.ndarray) -> np.ndarray:
@@ -222,16 +243,16 @@ class _Design:
             return None
         scale = 1.0 / np.sqrt(diag)
         normed = gram * scale[:, None] * scale[None, :]
-        ev = np.linalg.eigvalsh(normed)
-        if ev[0] <= ev[-1] / MAX_GRAM_COND:
+        ev, _, info = scipy.linalg.lapack.dsyevd(normed, compute_v=0)  # ascending
+        if info != 0 or ev[0] <= ev[-1] / MAX_GRAM_COND:
             return None
-        try:
-            chol = scipy.linalg.cholesky(normed, lower=False, check_finite=False)
-        except np.linalg.LinAlgError:
+        chol, info = scipy.linalg.lapack.dpotrf(normed, lower=0, clean=1)
+        if info != 0:  # not positive definite
             return None
         r11 = chol / scale[None, :]
-        r12 = scipy.linalg.solve_triangular(r11, cross, trans="T", lower=False,
-                                            check_finite=False)
+        r12, info = scipy.linalg.lapack.dtrtrs(r11, cross, lower=0, trans=1)
+        if info != 0:
+            return None
         w = self._weights()
         small = np.einsum("ts,cjs->tcj", r11, w).reshape(-1, self.n_params)
         theta = _lstsq(small, r12.reshape(-1))
@@ -287,13 +308,13 @@ def _gram(rows, sums, mo, d_fixed):
     part = np.array([p for _, p in rows])
     sp = s_plain[np.ix_(a_idx, a_idx)]
     sc = s_conj[np.ix_(a_idx, a_idx)]
-    pa, pb = part[:, None], part[None, :]
-    gram = np.where((pa == 0) & (pb == 0), 0.5 * (sp.real + sc.real),
-           np.where((pa == 0) & (pb == 1), 0.5 * (sp.imag - sc.imag),
-           np.where((pa == 1) & (pb == 0), 0.5 * (sp.imag + sc.imag),
-                    0.5 * (sc.real - sp.real))))
+    # a row is Re (part 0) or Im (part 1) of its atom: Re z = Re(1 z), Im z = Re(-j z), so
+    # with rho = 1 or -j, the sum of two rows' products is Re(rho_a rho_b S(a, b) +
+    # rho_a conj(rho_b) S(a, conj b)) / 2
+    rho = np.where(part == 0, 1.0 + 0j, -1j)
+    gram = 0.5 * (rho[:, None] * (sp * rho[None, :] + sc * np.conj(rho)[None, :])).real
     gram = 0.5 * (gram + gram.T)
-    cross = np.where(part[:, None] == 0, sy.real, sy.imag)
+    cross = (rho[:, None] * sy).real
     return gram, cross, yy
 
 

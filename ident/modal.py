@@ -216,6 +216,23 @@ class ModalForm:
         first, second, reals = _pair_index(self.modes)
         lam = np.asarray(self.lam)
         bm, cm = np.asarray(self.B), np.asarray(self.C)
+        n_pair = 2 * len(first)
+        if first == list(range(0, n_pair, 2)) and reals == list(range(n_pair, n)):
+            # the paper's order (pairs first, then the real modes): strided views, no gather
+            lp, lr = lam[0:n_pair:2], lam[n_pair:]
+            flat = a.reshape(-1)
+            diag, upper, lower = flat[:: n + 1], flat[1 :: n + 1], flat[n :: n + 1]
+            diag[0:n_pair:2] = diag[1:n_pair:2] = lp.real
+            diag[n_pair:] = lr.real
+            upper[0:n_pair:2], lower[0:n_pair:2] = -lp.imag, lp.imag
+            b = np.empty((n, self.r))
+            b[0:n_pair:2], b[1:n_pair:2] = bm[0:n_pair:2].real, bm[0:n_pair:2].imag
+            b[n_pair:] = bm[n_pair:].real
+            c = np.empty((self.m, n))
+            pairs_c = cm[:, 0:n_pair:2]
+            c[:, 0:n_pair:2], c[:, 1:n_pair:2] = 2 * pairs_c.real, -2 * pairs_c.imag
+            c[:, n_pair:] = cm[:, n_pair:].real
+            return a, b, c, np.array(self.D, dtype=float)
         a[first, first] = a[second, second] = lam[first].real
         a[first, second], a[second, first] = -lam[first].imag, lam[first].imag
         a[reals, reals] = lam[reals].real
@@ -232,24 +249,6 @@ def _make_mode(label: str, index: tuple[int, ...], lam: complex, dt: float) -> M
         freq, zeta = freq_damping(lam, dt)
         return Mode(label, index, complex(lam), freq, zeta)
     return Mode(label, index, complex(lam.real), None, None)
-
-
-def _eig(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eigenvalues and right eigenvectors of a real square matrix, complex (LAPACK dgeev
-    directly: ``numpy.linalg.eig`` less its wrapper, which costs a small model as much)."""
-    from scipy.linalg import lapack
-
-    wr, wi, _, vr, info = lapack.dgeev(a, compute_vl=0, compute_vr=1)
-    if info != 0 or not (np.all(np.isfinite(wr)) and np.all(np.isfinite(wi))):
-        w, v = np.linalg.eig(a)  # raises LinAlgError as numpy does
-        return np.asarray(w, dtype=complex), np.asarray(v, dtype=complex)
-    w = wr + 1j * wi
-    v = vr.astype(complex)
-    # a conjugate pair's vectors are columns (re, im) of vr, the first for +im
-    k = np.flatnonzero(wi > 0)
-    v[:, k] = vr[:, k] + 1j * vr[:, k + 1]
-    v[:, k + 1] = np.conj(v[:, k])
-    return w, v
 
 
 def _singular_values(x: np.ndarray) -> np.ndarray:
@@ -281,7 +280,9 @@ def eigen_modal(a: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, tuple
     n = a.shape[0]
     if n == 0:
         return np.zeros(0, complex), np.zeros((0, 0), complex), ()
-    w, v = _eig(a)
+    w, v = np.linalg.eig(a)
+    w = np.asarray(w, dtype=complex)
+    v = np.asarray(v, dtype=complex)
     fd = {int(i): freq_damping(w[i], dt) for i in np.flatnonzero(w.imag > 0)}
     pos = sorted(fd, key=lambda i: (-fd[i][0], -abs(w[i])))
     real = sorted(np.flatnonzero(w.imag == 0).tolist(), key=lambda i: -abs(w[i]))

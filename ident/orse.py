@@ -297,10 +297,21 @@ def shift_invariance(obs: np.ndarray, m: int) -> np.ndarray:
     carries nearly all of some column, in which case the SVD-based solver is used.
     """
     last = obs[-m:]
-    normal = np.eye(obs.shape[1]) - last.T @ last
-    ev = np.linalg.eigvalsh(normal)  # symmetric: its condition number from its eigenvalues
-    if ev[0] > 0 and ev[-1] < 1e8 * ev[0]:
-        return np.linalg.solve(normal, obs[:-m].T @ obs[m:])
+    n = obs.shape[1]
+    cross = obs[:-m].T @ obs[m:]
+    if n > m:
+        # I - L^T L has eigenvalues 1 (n - m times) and 1 - s^2 for the singular values s
+        # of L (m x n): its condition number and its inverse (Woodbury) from L L^T alone
+        small = last @ last.T
+        top = float(np.linalg.eigvalsh(small)[-1])
+        if top < 1.0 - 1e-8:
+            inner = np.linalg.solve(np.eye(m) - small, last @ cross)
+            return cross + last.T @ inner
+    else:
+        normal = np.eye(n) - last.T @ last
+        ev = np.linalg.eigvalsh(normal)  # symmetric: its condition number from its eigenvalues
+        if ev[0] > 0 and ev[-1] < 1e8 * ev[0]:
+            return np.linalg.solve(normal, cross)
     return np.linalg.lstsq(obs[:-m], obs[m:], rcond=None)[0]
 
 
