@@ -217,7 +217,7 @@ class _Design:
         basis = self.basis(u)
         w = self._weights()
         r11, r12 = qr_project(basis, y)
-        small = np.einsum("ts,cjs->tcj", r11, w).reshape(-1, self.n_params)
+        small = np.matmul(w, r11.T).transpose(2, 0, 1).reshape(-1, self.n_params)  # R11 w
         theta = _lstsq(small, r12.reshape(-1))
         y_hat = basis.T @ np.einsum("cjt,j->tc", w, theta)
         return theta, y_hat
@@ -254,7 +254,7 @@ class _Design:
         if info != 0:
             return None
         w = self._weights()
-        small = np.einsum("ts,cjs->tcj", r11, w).reshape(-1, self.n_params)
+        small = np.matmul(w, r11.T).transpose(2, 0, 1).reshape(-1, self.n_params)  # R11 w
         theta = _lstsq(small, r12.reshape(-1))
         fitted = small.reshape(self.n_rows, self.m, self.n_params) @ theta  # R11 w_c theta
         sse = yy - np.sum(r12 * r12, axis=0) + np.sum((r12 - fitted) ** 2, axis=0)

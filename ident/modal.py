@@ -348,7 +348,10 @@ def modal_decomposition(
     d = np.zeros((c.shape[0], b.shape[1])) if d is None else np.asarray(d, dtype=float)
     lam, psi, modes = eigen_modal(a, dt)
     where = _pair_index(modes)
-    b_hat = _conjugate_pairs(np.linalg.solve(psi, b), modes, axis=0, where=where)
+    if np.any(b):
+        b_hat = _conjugate_pairs(np.linalg.solve(psi, b), modes, axis=0, where=where)
+    else:  # no input yet (ORSE solves B_hat afterwards): nothing to transform
+        b_hat = np.zeros(b.shape, complex)
     c_hat = _conjugate_pairs((c @ psi).T, modes, axis=0, where=where).T
     return ModalForm(lam, b_hat, c_hat, d, float(dt), modes), psi
 

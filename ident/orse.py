@@ -21,7 +21,6 @@ order (``block_rows="5n"``) from shared lag sums.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -329,7 +328,7 @@ def _range_space(vectors, order, m, r, dt):
 
 
 def _result(a, c, modal, psi, fit, sv, order, q) -> OrseResult:
-    modal = dataclasses.replace(modal, B=fit.B, D=fit.D)
+    modal = fit.model  # the modal form with the solved B and D
     b = np.real(psi @ fit.B)
     x0 = np.real(psi @ fit.eta0)
     return OrseResult(a, b, c, fit.D, x0, sv, int(order), int(q), fit, modal, fit.eta0)

@@ -78,6 +78,8 @@ def _mode_mrm(modal: ModalForm, mode, u: np.ndarray, bounds: np.ndarray | None =
     """
     n = u.shape[0]
     i = mode.index[0]
+    if bounds is not None:
+        return _mode_mrm_real(modal, mode, u, bounds)
     if mode.is_pair:
         eta = np.ascontiguousarray(first_order(modal.lam[i], u @ modal.B[i]), dtype=complex)
         # 2 Re(c eta) for every output at once: [Re eta, Im eta] (K, 2) - the complex
@@ -87,14 +89,44 @@ def _mode_mrm(modal: ModalForm, mode, u: np.ndarray, bounds: np.ndarray | None =
     else:
         parts = first_order(modal.lam[i].real, u @ modal.B[i].real)[:, None]
         weights = modal.C[:, i].real[None, :]
-    if bounds is None:
-        return float(np.max(_abs_sums(parts, weights))) / n
-    # the output most likely to hold the largest first; then only those that could beat it
-    first = int(np.argmax(bounds))
-    best = float(_abs_sums(parts, weights[:, [first]])[0]) / n
-    rest = [o for o in range(modal.m) if o != first and not bounds[o] <= best]
-    if rest:
-        best = max(best, float(np.max(_abs_sums(parts, weights[:, rest]))) / n)
+    return float(np.max(_abs_sums(parts, weights))) / n
+
+
+def _mode_mrm_real(modal: ModalForm, mode, u: np.ndarray, bounds: np.ndarray) -> float:
+    """:func:`_mode_mrm` in real arithmetic, the outputs that cannot hold the largest
+    skipped (``bounds``: one per output, at least its mean absolute response).
+
+    A real mode's response is ``c_o eta`` for every output, so its MRM is ``max_o |c_o|``
+    times the mean of ``|eta|``: one filter. A pair's response at output ``o``, ``2 Re(c_o
+    eta)``, is the real second-order filter ``(2 Re g z^-1 - 2 Re(g conj(lam)) z^-2) / (1 -
+    2 Re(lam) z^-1 + |lam|^2 z^-2)`` of each input (``g = c_o b_s``): one real filter per
+    output and input, the outputs in falling order of their bounds.
+    """
+    from scipy.signal import lfilter
+
+    n = u.shape[0]
+    i = mode.index[0]
+    lam = complex(modal.lam[i])
+    if not mode.is_pair:
+        eta = first_order(lam.real, u @ modal.B[i].real)
+        with np.errstate(over="ignore", invalid="ignore"):
+            return float(np.max(np.abs(modal.C[:, i].real)) * np.abs(eta).sum()) / n
+    den = np.array([1.0, -2.0 * lam.real, abs(lam) ** 2])
+
+    def mean_abs(o: int) -> float:
+        y = np.zeros(n)
+        for s in range(modal.r):
+            g = complex(modal.C[o, i]) * complex(modal.B[i, s])
+            num = np.array([0.0, 2.0 * g.real, -2.0 * (g * lam.conjugate()).real])
+            y += lfilter(num, den, u[:, s])
+        with np.errstate(over="ignore", invalid="ignore"):
+            return float(np.abs(y).sum()) / n
+
+    best = -np.inf
+    for o in np.argsort(-np.asarray(bounds), kind="stable"):
+        if bounds[o] <= best:
+            break
+        best = max(best, mean_abs(int(o)))
     return best
 
 
