@@ -242,7 +242,8 @@ class Moments:
             rev_end = np.empty((p, r), complex)
             for s in range(r):
                 both = both_rev.T @ ub[:, :, s].T  # (2p, nb): sum_j lam^(L-1-j) u_b(j)
-                rev = both[:p] + 1j * both[p:]
+                rev = np.empty((p, nb), complex)
+                rev.real, rev.imag = both[:p], both[p:]
                 hs = _block_recursion(step, rev, state[:, s])  # (p, nb)
                 h[0, s], h[1, s] = hs.real, hs.imag
                 last_state[:, s] = hs[:, -1]
@@ -400,15 +401,16 @@ def _block_kernels(kinds: np.ndarray, powers: np.ndarray) -> np.ndarray:
 
 
 #: blocks per group in :func:`_block_recursion`
-GROUP = 32
+GROUP = 8
 
 
 def _block_recursion(step: np.ndarray, drive: np.ndarray, start: np.ndarray) -> np.ndarray:
     """``H_0 = start``, ``H_{b+1} = step H_b + drive_b``: every ``H_b``, shape (p, nb).
 
     ``drive`` is pole-major, shape (p, nb). In groups of :data:`GROUP` blocks: inside a
-    group the recursion is a small triangular product (every pole at once), and only
-    the group starts are carried one after the other.
+    group the recursion is a small triangular product (every pole at once), and the
+    group starts follow the same recursion one level up (``step^G``, each group's sum as
+    its drive): about ``G + 1`` multiply-adds a block and pole, no loop over the blocks.
     """
     p, nb = drive.shape
     s = np.asarray(start, dtype=complex)
@@ -420,9 +422,12 @@ def _block_recursion(step: np.ndarray, drive: np.ndarray, start: np.ndarray) -> 
                 s = step * s + drive[:, b]
         return out
     n_groups = -(-nb // GROUP)
-    padded = np.zeros((p, n_groups * GROUP), complex)
-    padded[:, :nb] = drive
-    grouped = padded.reshape(p, n_groups, GROUP)  # (p, groups, G), a view
+    if nb == n_groups * GROUP and drive.flags.c_contiguous:
+        grouped = drive.reshape(p, n_groups, GROUP)  # (p, groups, G), a view
+    else:
+        padded = np.zeros((p, n_groups * GROUP), complex)
+        padded[:, :nb] = drive
+        grouped = padded.reshape(p, n_groups, GROUP)
     i = np.arange(GROUP + 1)[None, :]
     j = np.arange(GROUP)[:, None]
     with np.errstate(over="ignore", under="ignore", invalid="ignore"):
@@ -431,11 +436,9 @@ def _block_recursion(step: np.ndarray, drive: np.ndarray, start: np.ndarray) -> 
         tri = np.where((j < i)[None], lead[:, expo], 0.0)  # (p, G, G+1): step^(i-1-j)
     with np.errstate(over="ignore", invalid="ignore"):  # a growing pole: inf, caught later
         partial = grouped @ tri  # (p, groups, G+1): sum_{j<i} step^(i-1-j) drive_(g, j)
-        starts = np.empty((p, n_groups), complex)
-        for g in range(n_groups):
-            starts[:, g] = s
-            s = lead[:, GROUP] * s + partial[:, g, GROUP]
-        h = starts[:, :, None] * lead[:, None, :GROUP] + partial[:, :, :GROUP]  # (p, groups, G)
+        starts = _block_recursion(lead[:, GROUP], np.ascontiguousarray(partial[:, :, GROUP]), s)
+        h = np.multiply(starts[:, :, None], lead[:, None, :GROUP])  # (p, groups, G)
+        h += partial[:, :, :GROUP]
     return h.reshape(p, n_groups * GROUP)[:, :nb]
 
 

@@ -234,3 +234,21 @@ def test_mrm_top_simulates_a_growing_mode_and_stops_early():
     assert np.isclose(top, full.max(), rtol=1e-12)
     growing = next(m.label for m in modal.modes if m.abs > 1)
     assert growing in calls and len(calls) < len(modal.modes)
+
+
+@pytest.mark.parametrize("n_blocks", [1, 7, 8, 9, 64, 65, 1000])
+def test_block_recursion_equals_the_plain_recursion(n_blocks):
+    """Grouped and carried up a level at a time, the block states equal the recursion
+    ``H_{b+1} = step H_b + drive_b`` taken one block after the other."""
+    rng = np.random.default_rng(n_blocks)
+    step = np.array([0.999 * np.exp(0.3j), 0.5, 1.0 + 1e-9, -0.9 + 0.1j])
+    drive = rng.standard_normal((4, n_blocks)) + 1j * rng.standard_normal((4, n_blocks))
+    start = rng.standard_normal(4) + 0j
+    expected = np.empty_like(drive)
+    h = start.copy()
+    for b in range(n_blocks):
+        expected[:, b] = h
+        h = step * h + drive[:, b]
+    got = mom._block_recursion(step, drive, start)
+    assert got.shape == (4, n_blocks)
+    assert np.allclose(got, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
