@@ -464,16 +464,13 @@ def _lag_diagonals(prod: np.ndarray, n_lags: int) -> np.ndarray:
 
 
 def moments_from_chunks(chunks: Chunks,
-                        each: Callable[[np.ndarray, np.ndarray], None] | None = None,
-                        keep_blocks: bool = False) -> Moments:
+                        each: Callable[[np.ndarray, np.ndarray], None] | None = None) -> Moments:
     """The statistics of a record given piece by piece (one pass over it).
 
     Memory is bounded by the pieces' size, not by the record's length. ``each`` is
     called with every piece as well (another accumulation sharing the pass).
-    ``keep_blocks`` is accepted for callers of earlier versions and changes nothing: the
-    blocks are views of the pieces, so :meth:`Moments.evaluate` cuts them again for free.
+    The blocks are views of the pieces, so :meth:`Moments.evaluate` cuts them again for free.
     """
-    del keep_blocks
     total = 0
     uu = uy = yy = ysum = within_uu = within_uy = shift = last_u = block_uu = None
     span = BLOCK
