@@ -340,28 +340,26 @@ def _atom_sums(atoms, mo, group=None):
     lay = mo.layout
     last_u = mo.last_u
 
-    def col(name, i, j=None):
-        sl = lay[name]
-        width = {"ruu": r, "ruy": m_out}.get(name, 1)
-        return sl.start + (i * width + j if j is not None else i)
-
     # per atom: F = h(K-1), P[t] = sum h u_t, Y[c] = sum h y_c (h atoms); W[t], Y[c] (g atoms)
     f = np.zeros(n, complex)
     p = np.zeros((n, r), complex)
     sy = np.zeros((n, m_out), complex)
-    for i, (kind, lam, s) in enumerate(atoms):
-        if kind == "h":
-            v = values[pole_index[lam]]
-            f[i] = v[col("last", s)]
-            p[i] = [v[col("ruu", s, t)] for t in range(r)]
-            sy[i] = [v[col("ruy", s, c)] for c in range(m_out)]
-        elif kind == "g":
-            v = values[pole_index[lam]]
-            p[i] = [v[col("u", t)] for t in range(r)]
-            sy[i] = [v[col("y", c)] for c in range(m_out)]
-        else:
-            p[i] = mo.uu[s]
-            sy[i] = mo.uy[s]
+    kind_arr = np.array(kinds)
+    row = np.array([pole_index[a[1]] if a[1] is not None else 0 for a in atoms], dtype=int)
+    ins, outs = np.arange(r)[None, :], np.arange(m_out)[None, :]
+    hi = np.flatnonzero(kind_arr == "h")
+    if hi.size:
+        at, sh = row[hi][:, None], src[hi][:, None]
+        f[hi] = values[row[hi], lay["last"].start + src[hi]]
+        p[hi] = values[at, lay["ruu"].start + sh * r + ins]
+        sy[hi] = values[at, lay["ruy"].start + sh * m_out + outs]
+    gi = np.flatnonzero(kind_arr == "g")
+    if gi.size:
+        p[gi] = values[row[gi][:, None], lay["u"].start + ins]
+        sy[gi] = values[row[gi][:, None], lay["y"].start + outs]
+    ui = np.flatnonzero(kind_arr == "u")
+    p[ui] = mo.uu[src[ui]]
+    sy[ui] = mo.uy[src[ui]]
     is_h = np.array([kd == "h" for kd in kinds])
     is_g = np.array([kd == "g" for kd in kinds])
     is_u = np.array([kd == "u" for kd in kinds])

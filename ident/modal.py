@@ -251,6 +251,13 @@ def _make_mode(label: str, index: tuple[int, ...], lam: complex, dt: float) -> M
     return Mode(label, index, complex(lam.real), None, None)
 
 
+def _freq_damping_many(lams: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`freq_damping` of several eigenvalues (none of them 0) at once."""
+    s = np.log(lams.astype(complex)) / dt
+    wn = np.abs(s)
+    return wn / (2 * np.pi), -s.real / wn
+
+
 def _singular_values(x: np.ndarray) -> np.ndarray:
     """Singular values of a complex matrix, descending (LAPACK zgesdd directly)."""
     from scipy.linalg import lapack
@@ -283,9 +290,15 @@ def eigen_modal(a: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, tuple
     w, v = np.linalg.eig(a)
     w = np.asarray(w, dtype=complex)
     v = np.asarray(v, dtype=complex)
-    fd = {int(i): freq_damping(w[i], dt) for i in np.flatnonzero(w.imag > 0)}
-    pos = sorted(fd, key=lambda i: (-fd[i][0], -abs(w[i])))
-    real = sorted(np.flatnonzero(w.imag == 0).tolist(), key=lambda i: -abs(w[i]))
+    upper = np.flatnonzero(w.imag > 0)
+    freq, zeta = _freq_damping_many(w[upper], dt)
+    # pairs by falling frequency, then falling |lambda|; real modes by falling |lambda|
+    order = np.lexsort((-np.abs(w[upper]), -freq))
+    pos = upper[order].tolist()
+    fd = dict(zip(pos, zip(freq[order].tolist(), zeta[order].tolist(), strict=True),
+                  strict=True))
+    flat = np.flatnonzero(w.imag == 0)
+    real = flat[np.argsort(-np.abs(w[flat]), kind="stable")].tolist()
     n_pair = 2 * len(pos)
     if n_pair + len(real) != n:
         raise ModelFileError("the eigenvalues of A do not come in conjugate pairs; is A real?")
