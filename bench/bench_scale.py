@@ -193,7 +193,7 @@ def main(argv=None) -> None:
     for k in sizes:
         u, y, _ = plant_data(k)
         _sweep_ratio(rep, u, y, DT, "linear simulator model, 1 % noise",
-                     3 if k > 100_000 else 5)
+                     5 if k > 100_000 else 9)
 
     if not args.quick:
         from ident.model_file import default_names
@@ -207,8 +207,8 @@ def main(argv=None) -> None:
             prep = ident.preprocess(u, y, DT, ident.PreprocessOptions.for_outputs(outputs))
             return ident.stabilization(prep.u, prep.y, DT, range(2, 41))
 
-        fit_s, fit_cpu = median_times(one_fit, 3)
-        diag_s, diag_cpu = median_times(diagram, 3)
+        fit_s, fit_cpu = median_times(one_fit, 5)
+        diag_s, diag_cpu = median_times(diagram, 5)
         sd = diagram()
         ratio = diag_s / fit_s
         physical = sum(1 for c in sd.clusters if c.physical)
@@ -217,7 +217,7 @@ def main(argv=None) -> None:
                        ratio_text=f"{fmt(ratio)}x the fit",
                        note=f"preprocessing + ident.stabilization, q={sd.block_rows}, "
                             f"{physical} physical poles (each checked by its MRM in the model "
-                            f"of its highest order, simulated); {fmt(diag_s)} s; median of 3; "
+                            f"of its highest order, simulated); {fmt(diag_s)} s; median of 5; "
                             f"in this process's CPU time fit {fmt(fit_cpu)} s, diagram "
                             f"{fmt(diag_cpu)} s, {fmt(diag_cpu / fit_cpu)}x"))
 
