@@ -135,6 +135,17 @@ def _run_measured(cmd: list[str], timeout_s: float) -> tuple[subprocess.Complete
     return proc, peak
 
 
+def _worker_row(flag: str, npz: Path, key: str, name: str) -> tuple[dict, float]:
+    """Run this file's ``flag`` worker on ``npz``: its last JSON row holding ``key``, and
+    the worker's peak memory (MiB)."""
+    proc, peak = _run_measured([sys.executable, str(Path(__file__)), flag, str(npz)], 600)
+    rows = [json.loads(line) for line in proc.stdout.splitlines()
+            if line.startswith(f'{{"{key}"')]
+    if not rows:
+        raise SystemExit(f"{name} failed: {proc.stderr[-500:]}")
+    return rows[-1], peak
+
+
 def _octave_ok() -> str:
     exe = shutil.which("octave-cli") or shutil.which("octave")
     if exe is None:
@@ -169,20 +180,9 @@ def main(argv=None) -> None:
     with tempfile.TemporaryDirectory(prefix="flexrig-octave-") as tmp:
         npz = Path(tmp) / "data.npz"
         np.savez(npz, u=u, y=y)
-        proc, flex_peak = _run_measured([sys.executable, str(Path(__file__)), "--worker",
-                                         str(npz)], 600)
-        rows = [json.loads(line) for line in proc.stdout.splitlines()
-                if line.startswith("{\"fit_s\"")]
-        if not rows:
-            raise SystemExit(f"flexrig worker failed: {proc.stderr[-500:]}")
-        flex = rows[-1]
-        proc, _ = _run_measured([sys.executable, str(Path(__file__)), "--worker-full",
-                                 str(npz)], 600)
-        full_rows = [json.loads(line) for line in proc.stdout.splitlines()
-                     if line.startswith("{\"full_s\"")]
-        if not full_rows:
-            raise SystemExit(f"flexrig worker (full) failed: {proc.stderr[-500:]}")
-        flex.update(full_rows[-1])
+        flex, flex_peak = _worker_row("--worker", npz, "fit_s", "flexrig worker")
+        full, _ = _worker_row("--worker-full", npz, "full_s", "flexrig worker (full)")
+        flex.update(full)
         rep.add(Figure(f"flexrig ident.fit K={k:,} n={ORDER} q={Q}", flex["fit_s"], "s",
                        note=f"no preprocessing, median of {REPEAT} after a warm-up fit of "
                             "3,000 samples (imports); A, B, C (D = 0, starting at rest) and "

@@ -221,7 +221,6 @@ class Moments:
             powers = np.power(lams[None, :], t[:, None])  # (L, p): lam^t
             reverse = powers[::-1]  # lam^(L-1-t)
             step = np.power(lams, span)  # lam^L
-        both_rev = np.hstack([reverse.real, reverse.imag])
         state = np.zeros((p, r), complex)  # h(lam, s) at the start of the current block
         start_pow = np.ones(p, complex)  # lam^(first sample of the current block)
         ph_u = np.zeros((p, r, r), complex)
@@ -241,9 +240,7 @@ class Moments:
             h = np.empty((2, r, p, nb))  # real and imaginary parts, pole-major
             rev_end = np.empty((p, r), complex)
             for s in range(r):
-                both = both_rev.T @ ub[:, :, s].T  # (2p, nb): sum_j lam^(L-1-j) u_b(j)
-                rev = np.empty((p, nb), complex)
-                rev.real, rev.imag = both[:p], both[p:]
+                rev = _block_drive(reverse, ub[:, :, s])  # (p, nb)
                 hs = _block_recursion(step, rev, state[:, s])  # (p, nb)
                 h[0, s], h[1, s] = hs.real, hs.imag
                 last_state[:, s] = hs[:, -1]
@@ -348,9 +345,7 @@ class Moments:
                 rev = np.empty((h_idx.size, nb), complex)
                 for s in np.unique(src[h_idx]):
                     cols = np.flatnonzero(src[h_idx] == s)
-                    back = powers[::-1][:, h_idx[cols]].T  # (atoms, L)
-                    us = ub[:, :, s].T  # (L, nb)
-                    rev[cols] = back.real @ us + 1j * (back.imag @ us)
+                    rev[cols] = _block_drive(powers[::-1][:, h_idx[cols]], ub[:, :, s])
                 with np.errstate(over="ignore", invalid="ignore"):
                     starts = _block_recursion(step[h_idx], rev, state)  # (atoms h, nb)
                     state = step[h_idx] * starts[:, -1] + rev[:, -1]
@@ -398,6 +393,16 @@ def _block_kernels(kinds: np.ndarray, powers: np.ndarray) -> np.ndarray:
     mats[h] = np.where(below[None], powers[expo][:, :, h].transpose(2, 0, 1), 0.0)
     mats[kinds == "u"] = np.eye(span)
     return mats
+
+
+def _block_drive(reverse: np.ndarray, us: np.ndarray) -> np.ndarray:
+    """Each block's drive of the block recursion, ``sum_j lam^(L-1-j) u_b(j)``, shape (p, nb):
+    ``reverse`` (L, p) holds ``lam^(L-1-j)``, ``us`` (nb, L) one input's blocks."""
+    p = reverse.shape[1]
+    both = np.hstack([reverse.real, reverse.imag]).T @ us.T  # (2p, nb), real products
+    out = np.empty((p, us.shape[0]), complex)
+    out.real, out.imag = both[:p], both[p:]
+    return out
 
 
 #: blocks per group in :func:`_block_recursion`
