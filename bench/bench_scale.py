@@ -2,7 +2,8 @@
 
 Targets: ``bench/README.md``.
 
-Figures (medians; every ratio against a fit measured in the same run):
+Figures (medians; every ratio against a fit measured in the same run, the two alternated
+and the ratio the median of the pairs' ratios, :func:`benchlib.paired_times`):
 
 - ``sweep 13-20 / one fit, K=...``: :func:`ident.sweep` over orders 13-20 (default
   ``q = 100``, prediction errors included) divided by :func:`ident.fit` at n = 20,
@@ -35,7 +36,7 @@ import sys
 import time
 from pathlib import Path
 
-from benchlib import Figure, Report, emit, fmt, median_times, run_worker
+from benchlib import Figure, Report, emit, fmt, median_times, paired_times, run_worker
 from workloads import DT, HOUR_SAMPLES, paper_window, plant_data
 
 ORDERS = range(13, 21)
@@ -145,16 +146,16 @@ def _sweep_ratio(rep: Report, u, y, dt, label: str, repeat: int) -> None:
     def one_sweep():
         return [r.delta for r in ident.sweep(u, y, dt, ORDERS)]
 
-    fit_s, fit_cpu = median_times(one_fit, repeat)
-    sweep_s, sweep_cpu = median_times(one_sweep, repeat)
-    ratio = sweep_s / fit_s
+    t = paired_times(one_fit, one_sweep, repeat)
+    ratio = t["ratio"]
     rep.add(Figure(f"sweep 13-20 / one fit, K={u.shape[0]:,}", ratio, "x one fit", 1.3,
-                   baseline=f"one fit n={TOP} q={Q} {fmt(fit_s * 1e3)} ms", ratio=ratio,
+                   baseline=f"one fit n={TOP} q={Q} {fmt(t['base_s'] * 1e3)} ms", ratio=ratio,
                    ratio_text=f"{fmt(ratio)}x the fit",
-                   note=f"{label}; sweep {fmt(sweep_s * 1e3)} ms, prediction errors of every "
-                        f"order included; median of {repeat}; in this process's CPU time "
-                        f"(less moved by other work) fit {fmt(fit_cpu * 1e3)} ms, sweep "
-                        f"{fmt(sweep_cpu * 1e3)} ms, {fmt(sweep_cpu / fit_cpu)}x"))
+                   note=f"{label}; sweep {fmt(t['other_s'] * 1e3)} ms, prediction errors of "
+                        f"every order included; fit and sweep alternated {repeat} times, the "
+                        f"median of the pairs' ratios; in this process's CPU time (less moved "
+                        f"by other work) fit {fmt(t['base_cpu'] * 1e3)} ms, sweep "
+                        f"{fmt(t['other_cpu'] * 1e3)} ms, {fmt(t['ratio_cpu'])}x"))
 
 
 def main(argv=None) -> None:
@@ -207,19 +208,20 @@ def main(argv=None) -> None:
             prep = ident.preprocess(u, y, DT, ident.PreprocessOptions.for_outputs(outputs))
             return ident.stabilization(prep.u, prep.y, DT, range(2, 41))
 
-        fit_s, fit_cpu = median_times(one_fit, 5)
-        diag_s, diag_cpu = median_times(diagram, 5)
+        t = paired_times(one_fit, diagram, 5)
+        fit_s, fit_cpu, diag_s, diag_cpu = t["base_s"], t["base_cpu"], t["other_s"], t["other_cpu"]
         sd = diagram()
-        ratio = diag_s / fit_s
+        ratio = t["ratio"]
         physical = sum(1 for c in sd.clusters if c.physical)
         rep.add(Figure("stabilisation diagram 2-40 / one fit, 1 h", ratio, "x one fit", 2.0,
                        baseline=f"one fit n={TOP} q={Q} {fmt(fit_s)} s", ratio=ratio,
                        ratio_text=f"{fmt(ratio)}x the fit",
                        note=f"preprocessing + ident.stabilization, q={sd.block_rows}, "
                             f"{physical} physical poles (each checked by its MRM in the model "
-                            f"of its highest order, simulated); {fmt(diag_s)} s; median of 5; "
+                            f"of its highest order, simulated); {fmt(diag_s)} s; fit and "
+                            f"diagram alternated 5 times, the median of the pairs' ratios; "
                             f"in this process's CPU time fit {fmt(fit_cpu)} s, diagram "
-                            f"{fmt(diag_cpu)} s, {fmt(diag_cpu / fit_cpu)}x"))
+                            f"{fmt(diag_cpu)} s, {fmt(t['ratio_cpu'])}x"))
 
     if args.day and not args.quick:
         path, write_s = day_recording()

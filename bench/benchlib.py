@@ -225,6 +225,32 @@ def median_times(fn: Callable[[], object], repeat: int, warmup: int = 1) -> tupl
     return statistics.median(wall), statistics.median(cpu)
 
 
+def paired_times(base: Callable[[], object], other: Callable[[], object], repeat: int,
+                 warmup: int = 1) -> dict[str, float]:
+    """``other`` against ``base``, the two run alternately ``repeat`` times each.
+
+    On a shared machine the speed drifts over seconds; timing one function's runs and
+    then the other's puts that drift into their ratio. Alternating them, each pair sees
+    the same machine, and the median of the pairs' ratios is the steadier estimate.
+    Returns the medians of both (wall and CPU time, s) and of the pairs' ratios.
+    """
+    for _ in range(warmup):
+        base()
+        other()
+    rows = []
+    for _ in range(max(1, repeat)):
+        t0, c0 = time.perf_counter(), time.process_time()
+        base()
+        t1, c1 = time.perf_counter(), time.process_time()
+        other()
+        t2, c2 = time.perf_counter(), time.process_time()
+        rows.append((t1 - t0, c1 - c0, t2 - t1, c2 - c1))
+    base_s, base_cpu, other_s, other_cpu = (statistics.median(col) for col in zip(*rows))
+    return {"base_s": base_s, "base_cpu": base_cpu, "other_s": other_s, "other_cpu": other_cpu,
+            "ratio": statistics.median(o / b for b, _, o, _ in rows),
+            "ratio_cpu": statistics.median(o / b for _, b, _, o in rows)}
+
+
 # ---- memory -------------------------------------------------------------------------------------
 def _status_kib(key: str) -> float | None:
     try:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
 
@@ -60,13 +60,25 @@ class FitResult:
         prediction: :func:`with_prediction_focus`); ``validation`` and the ratios use it.
     """
 
-    model: Model
     modal: ModalForm
     orse: OrseResult
     prep: PreprocessResult
     spread: dict[str, Any] | None = None
     innovation: Any = None
     y_hat: np.ndarray | None = None
+    #: the model when it is not the modal form's own (an innovation model, a refinement)
+    given_model: Model | None = field(default=None, repr=False)
+    #: ``(inputs, outputs, provenance)`` of the model built from ``modal``
+    recipe: tuple | None = field(default=None, repr=False, compare=False)
+
+    @cached_property
+    def model(self) -> Model:
+        """The model (see the class description); built from ``modal`` when first asked
+        for, as :attr:`validation` is (a sweep's rows need neither)."""
+        if self.given_model is not None:
+            return self.given_model
+        inputs, outputs, provenance = self.recipe
+        return model_from_modal(self.modal, inputs, outputs, provenance)
 
     @cached_property
     def validation(self) -> Validation:
@@ -78,9 +90,9 @@ class FitResult:
         fit = self.orse.input_fit
         with np.errstate(divide="ignore", invalid="ignore"):
             delta = np.sqrt(fit.sse / fit.yy)
-            percent = np.where(fit.y_centred > 0,
-                               100.0 * (1.0 - np.sqrt(fit.sse / fit.y_centred)), np.nan)
-        if fit.method != "moments" or not np.all(delta > SSE_RELIABLE) or self.y_hat is not None:
+            percent = 100.0 * (1.0 - np.sqrt(fit.sse / fit.y_centred))
+        percent[~(fit.y_centred > 0)] = np.nan
+        if fit.method != "moments" or not (delta > SSE_RELIABLE).all() or self.y_hat is not None:
             # nearly exact fits: the normal equations' squared errors lose their digits
             return self.validation.delta, self.validation.fit_percent
         return delta, percent
@@ -158,8 +170,11 @@ def _result(res: OrseResult, prep: PreprocessResult, dt: float, inputs, outputs,
     provenance.update(source or {})
     provenance["realisation"] = "real block-diagonal modal form, modes in paper order"
     modal = res.modal.scale_outputs(1.0 / prep.scales)
-    model = model_from_modal(modal, inputs, outputs, provenance)
-    return FitResult(model, modal, res, prep)
+    out = FitResult(modal, res, prep, recipe=(tuple(inputs), tuple(outputs), provenance))
+    if not (np.isfinite(modal.B).all() and np.isfinite(modal.C).all()
+            and np.isfinite(modal.D).all()):
+        out.model  # noqa: B018 (raises ModelFileError now, as building the model would)
+    return out
 
 
 def with_innovation(result: FitResult) -> FitResult:
@@ -179,7 +194,7 @@ def with_innovation(result: FitResult) -> FitResult:
     except (IdentError, np.linalg.LinAlgError):
         return result
     model = dataclasses.replace(result.model, K=inn.K, innovation_covariance=inn.covariance)
-    return dataclasses.replace(result, model=model, innovation=inn)
+    return dataclasses.replace(result, given_model=model, innovation=inn)
 
 
 def with_prediction_focus(result: FitResult) -> FitResult:
@@ -211,7 +226,7 @@ def with_prediction_focus(result: FitResult) -> FitResult:
         "cost_before": ref.cost_before, "cost_after": ref.cost_after,
     }
     if not ref.kept:
-        return dataclasses.replace(result, model=dataclasses.replace(m0, source=source))
+        return dataclasses.replace(result, given_model=dataclasses.replace(m0, source=source))
     from .innovation import Innovation, _one_step_residual, _radius
     from .pem import BURN_IN
 
@@ -234,7 +249,8 @@ def with_prediction_focus(result: FitResult) -> FitResult:
     from .simulate import simulate
 
     y_hat = simulate(new, result.prep.u, start) * result.prep.scales
-    return dataclasses.replace(result, model=new, modal=modal, innovation=inn, y_hat=y_hat)
+    return dataclasses.replace(result, given_model=new, modal=modal, innovation=inn,
+                               y_hat=y_hat)
 
 
 def with_spread(result: FitResult, segments: int | None = None) -> FitResult:

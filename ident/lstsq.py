@@ -104,13 +104,23 @@ def _gelsy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     nrhs = rhs.shape[1]
     work = np.zeros((max(m, n), nrhs))
     work[:m] = rhs
-    gelsy, gelsy_lwork = scipy.linalg.lapack.get_lapack_funcs(("gelsy", "gelsy_lwork"), (a,))
-    lwork = int(gelsy_lwork(m, n, nrhs, np.finfo(float).eps)[0])
+    if a.dtype == np.float64:
+        gelsy = scipy.linalg.lapack.dgelsy
+        # LAPACK's optimal workspace with a block size of 64 (no workspace query)
+        mn = min(m, n)
+        lwork = max(1, mn + 2 * n + 64 * (n + 1), 2 * mn + 64 * nrhs)
+    else:
+        gelsy, gelsy_lwork = scipy.linalg.lapack.get_lapack_funcs(("gelsy", "gelsy_lwork"),
+                                                                   (a,))
+        lwork = int(gelsy_lwork(m, n, nrhs, np.finfo(float).eps)[0])
     jptv = np.zeros(n, dtype=np.int32)
-    _, x, _, _, info = gelsy(a, work, jptv, np.finfo(float).eps, lwork)
+    _, x, _, _, info = gelsy(a, work, jptv, _EPS, lwork)
     if info != 0:  # not reached for finite input; the checked path says why
         return scipy.linalg.lstsq(a, b, lapack_driver="gelsy", check_finite=False)[0]
     return x[:n, 0] if vector else x[:n]
+
+
+_EPS = float(np.finfo(float).eps)
 
 
 def negligible(lam: complex, n_samples: int) -> bool:
@@ -162,13 +172,18 @@ class _Design:
     def n_rows(self) -> int:
         return len(self.rows)
 
-    def pair(self, atom: Atom, c: np.ndarray) -> int:
-        """Add ``2 Re(c g theta)`` for ``theta = theta_R + j theta_I``; return theta_R's index."""
+    def pair(self, atom: Atom, c: np.ndarray, doubled: tuple | None = None) -> int:
+        """Add ``2 Re(c g theta)`` for ``theta = theta_R + j theta_I``; return theta_R's index.
+
+        ``doubled`` is ``(2 Re c, 2 Im c, -2 Re c, -2 Im c)`` when the caller has them."""
         t, j = self.n_rows, self.n_params
         self.rows += [(atom, 0), (atom, 1)]
-        cr, ci = 2.0 * c.real, 2.0 * c.imag
+        if doubled is None:
+            cr, ci = 2.0 * c.real, 2.0 * c.imag
+            doubled = cr, ci, -cr, -ci
+        cr, _, ncr, nci = doubled
         # 2 Re(c g (tR + j tI)) = tR (2 Re c Re g - 2 Im c Im g) + tI (-2 Im c Re g - 2 Re c Im g)
-        self.entries += [(j, t, cr), (j, t + 1, -ci), (j + 1, t, -ci), (j + 1, t + 1, -cr)]
+        self.entries += [(j, t, cr), (j, t + 1, nci), (j + 1, t, nci), (j + 1, t + 1, ncr)]
         self.n_params += 2
         return j
 
@@ -222,27 +237,24 @@ class _Design:
         y_hat = basis.T @ np.einsum("cjt,j->tc", w, theta)
         return theta, y_hat
 
-    def solve_moments(self, mo, d_fixed: np.ndarray | None = None, sums=None
+    def solve_moments(self, mo, d_fixed: np.ndarray | None = None, normal=None
                       ) -> tuple[np.ndarray, np.ndarray] | None:
         """Parameters and per-output squared errors from statistics; ``None`` to use QR.
 
         ``mo`` is :func:`ident.moments.moments` of the record; the target is
         ``y - u d_fixed^T`` (``y`` without a fixed direct term). ``None`` when the
         Gram matrix is too ill-conditioned for the normal equations
-        (:data:`MAX_GRAM_COND`). ``sums`` is this design's share of
-        :class:`_UnionSums` (several models evaluated together); computed when not given.
+        (:data:`MAX_GRAM_COND`). ``normal`` is this design's normal equations from
+        :meth:`_UnionSums.normal_equations` (several models evaluated together); computed
+        when not given.
         """
-        yy = mo.yy
         if self.n_params == 0:
-            return np.zeros(0), yy.copy()
-        if sums is None:
-            sums = _UnionSums([self.rows], mo).view(0)
-        gram, cross, yy = _gram(self.rows, sums, mo, d_fixed)
-        diag = np.diag(gram).copy()
-        if not np.all(np.isfinite(gram)) or np.any(diag <= 0):
+            return np.zeros(0), mo.yy.copy()
+        if normal is None:
+            normal = _UnionSums([self.rows], mo).normal_equations([self], mo, [d_fixed])[0]
+        gram, cross, yy, scale, normed = normal
+        if scale is None:  # a Gram matrix that cannot be equilibrated: not finite, or a zero row
             return None
-        scale = 1.0 / np.sqrt(diag)
-        normed = gram * scale[:, None] * scale[None, :]
         ev, _, info = scipy.linalg.lapack.dsyevd(normed, compute_v=0)  # ascending
         if info != 0 or ev[0] <= ev[-1] / MAX_GRAM_COND:
             return None
@@ -257,7 +269,8 @@ class _Design:
         small = np.matmul(w, r11.T).transpose(2, 0, 1).reshape(-1, self.n_params)  # R11 w
         theta = _lstsq(small, r12.reshape(-1))
         fitted = small.reshape(self.n_rows, self.m, self.n_params) @ theta  # R11 w_c theta
-        sse = yy - np.sum(r12 * r12, axis=0) + np.sum((r12 - fitted) ** 2, axis=0)
+        miss = r12 - fitted
+        sse = yy - np.einsum("tc,tc->c", r12, r12) + np.einsum("tc,tc->c", miss, miss)
         return theta, np.maximum(sse, 0.0)
 
 
@@ -289,33 +302,49 @@ class _UnionSums:
             group.append(-1)
         self.plain, self.conj, self.sy = _atom_sums(atoms, mo, np.array(group))
 
-    def view(self, g: int) -> tuple:
-        return self.local[g], self.u_index, self.plain, self.conj, self.sy
-
-
-def _gram(rows, sums, mo, d_fixed):
-    """Real Gram matrix of the rows, their products with the target, the target's norms."""
-    where, u_index, s_plain, s_conj, s_y = sums
-    a_idx = np.array([where[atom] for atom, _ in rows])
-    sy = s_y[a_idx]
-    if d_fixed is not None and np.any(d_fixed):
-        # target y - u D^T: products with the inputs enter through the u atoms
-        sy = sy - s_plain[np.ix_(a_idx, u_index)] @ d_fixed.T
-        yy = (mo.yy - 2.0 * np.einsum("sc,cs->c", mo.uy, d_fixed)
-              + np.einsum("cs,st,ct->c", d_fixed, mo.uu, d_fixed))
-    else:
-        yy = mo.yy
-    part = np.array([p for _, p in rows])
-    sp = s_plain[np.ix_(a_idx, a_idx)]
-    sc = s_conj[np.ix_(a_idx, a_idx)]
-    # a row is Re (part 0) or Im (part 1) of its atom: Re z = Re(1 z), Im z = Re(-j z), so
-    # with rho = 1 or -j, the sum of two rows' products is Re(rho_a rho_b S(a, b) +
-    # rho_a conj(rho_b) S(a, conj b)) / 2
-    rho = np.where(part == 0, 1.0 + 0j, -1j)
-    gram = 0.5 * (rho[:, None] * (sp * rho[None, :] + sc * np.conj(rho)[None, :])).real
-    gram = 0.5 * (gram + gram.T)
-    cross = (rho[:, None] * sy).real
-    return gram, cross, yy
+    def normal_equations(self, designs, mo, d_fixed) -> list[tuple]:
+        """Every design's ``(gram, cross, yy, scale, normed)``: its rows' real Gram matrix,
+        their products with the target ``y - u D^T`` (``d_fixed[g]``, None for none), the
+        target's norms, and the Gram matrix equilibrated, ``scale_i scale_j gram_ij`` with
+        ``scale = diag^-1/2`` (both None unless the Gram matrix is finite with a positive
+        diagonal), gathered for all designs at once (one Gram over their rows together;
+        the blocks between designs are never used)."""
+        a_idx = np.array([self.local[g][atom] for g, design in enumerate(designs)
+                          for atom, _ in design.rows], dtype=int)
+        part = np.array([p for design in designs for _, p in design.rows], dtype=int)
+        # a row is Re (part 0) or Im (part 1) of its atom: Re z = Re(1 z), Im z = Re(-j z),
+        # so with rho = 1 or -j, the sum of two rows' products is Re(rho_a rho_b S(a, b) +
+        # rho_a conj(rho_b) S(a, conj b)) / 2
+        rho = np.where(part == 0, 1.0 + 0j, -1j)
+        row, col = a_idx[:, None], a_idx[None, :]
+        gram = 0.5 * (rho[:, None] * (self.plain[row, col] * rho[None, :]
+                                      + self.conj[row, col] * np.conj(rho)[None, :])).real
+        gram = 0.5 * (gram + gram.T)
+        cross = (rho[:, None] * self.sy[a_idx]).real
+        # equilibrated (unit diagonal) for the conditioning check and the factorisation;
+        # the blocks between designs are zero, so a row's finiteness is its design's
+        diag = gram.diagonal().copy()
+        usable = np.isfinite(gram).all(axis=1) & (diag > 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            scale = 1.0 / np.sqrt(diag)
+            normed = gram * scale[:, None] * scale[None, :]
+        out, start = [], 0
+        for design, d in zip(designs, d_fixed, strict=True):
+            stop = start + design.n_rows
+            g_cross, yy = cross[start:stop], mo.yy
+            if d is not None and d.any():
+                # target y - u D^T: products with the inputs enter through the u atoms
+                here = a_idx[start:stop]
+                g_cross = g_cross - (rho[start:stop, None] * (
+                    self.plain[here[:, None], np.array(self.u_index)[None, :]] @ d.T)).real
+                yy = (mo.yy - 2.0 * np.einsum("sc,cs->c", mo.uy, d)
+                      + np.einsum("cs,st,ct->c", d, mo.uu, d))
+            ok = usable[start:stop].all()
+            out.append((gram[start:stop, start:stop], g_cross, yy,
+                        scale[start:stop] if ok else None,
+                        normed[start:stop, start:stop] if ok else None))
+            start = stop
+        return out
 
 
 def _atom_sums(atoms, mo, group=None):
@@ -366,52 +395,52 @@ def _atom_sums(atoms, mo, group=None):
     with np.errstate(over="ignore", under="ignore", invalid="ignore"):
         lam_k = np.power(lams, k)
 
-    def sums(conj: bool) -> np.ndarray:
-        lb = np.conj(lams) if conj else lams
-        fb = np.conj(f) if conj else f
-        pb = np.conj(p) if conj else p
-        lbk = np.conj(lam_k) if conj else lam_k
-        la, lb2 = lams[:, None], lb[None, :]
-        one = 1.0 - la * lb2
+    # the pairs needed: within a group, and every pair with an input atom (group -1)
+    if group is None:
+        ia, ib = np.divmod(np.arange(n * n), n)
+    else:
+        g = np.asarray(group)
+        ia, ib = np.nonzero((g[:, None] == g[None, :]) | (g[:, None] < 0) | (g[None, :] < 0))
+    sa, sb = src[ia], src[ib]
+    la, uu_ab = lams[ia], mo.uu[sa, sb]
+    ul_a, ul_b = last_u[sa], last_u[sb]
+    h_a, h_b, g_a, g_b, u_a, u_b = is_h[ia], is_h[ib], is_g[ia], is_g[ib], is_u[ia], is_u[ib]
+    p_ab = p[ia, sb]  # row a's sum with column b's input (h or g row, u column)
+    free = np.flatnonzero(g_a & g_b)
+
+    def sums(conj: bool) -> tuple[np.ndarray, list]:
+        lb = np.conj(lams[ib]) if conj else lams[ib]
+        fa = f[ia]
+        fb = np.conj(f[ib]) if conj else f[ib]
+        p_ba = np.conj(p[ib, sa]) if conj else p[ib, sa]
+        one = 1.0 - la * lb
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             # h-h: the Stein relation of the module's description
-            p_ab = p[np.arange(n)[:, None], src[None, :]]
-            p_ba = pb[np.arange(n)[None, :], src[:, None]]
-            ul_a, ul_b = last_u[src][:, None], last_u[src][None, :]
-            num = (-la * lb2 * f[:, None] * fb[None, :]
-                   + la * (p_ab - f[:, None] * ul_b)
-                   + lb2 * (p_ba - fb[None, :] * ul_a)
-                   + (mo.uu[src[:, None], src[None, :]] - ul_a * ul_b))
-            hh = num / one
+            hh = (-la * lb * fa * fb + la * (p_ab - fa * ul_b) + lb * (p_ba - fb * ul_a)
+                  + (uu_ab - ul_a * ul_b)) / one
             if need_free:
+                lbk = np.conj(lam_k[ib]) if conj else lam_k[ib]
                 # h (row) - g (column): sum_k mu^k h_lam(k)
-                hg = (-lbk[None, :] * la * f[:, None]
-                      + lb2 * pb[np.arange(n)[None, :], src[:, None]] - lbk[None, :] * ul_a) / one
+                hg = (-lbk * la * fa + lb * p_ba - lbk * ul_a) / one
+                # g (row) - h (column)
+                gh = (-lam_k[ia] * lb * fb + la * p_ab - lam_k[ia] * ul_b) / one
                 # g - g: geometric sums (only between free responses: complex powers are dear)
-                gi = np.flatnonzero(is_g)
-                z = lams[gi][:, None] * lb[gi][None, :]
+                z = la[free] * lb[free]
                 block = np.where(np.abs(1.0 - z) < 1e-3,
                                  np.expm1(k * np.log(np.where(z == 0, 1.0, z))) / (z - 1.0),
                                  (1.0 - np.power(z, k)) / (1.0 - z))
-                gg = np.zeros((n, n), complex)
-                gg[np.ix_(gi, gi)] = np.where(z == 1.0, float(k), block)
-                gh = _g_h(lams, lb, fb, p, lam_k, src, last_u)
+                gg = np.zeros(ia.shape, complex)
+                gg[free] = np.where(z == 1.0, float(k), block)
             else:  # no free responses: those sums are never selected
                 hg = gh = gg = 0.0
-        hu = p[np.arange(n)[:, None], src[None, :]]  # row h or g, column u: sum row * u_t
-        hu_t = pb[np.arange(n)[None, :], src[:, None]]  # row u, column h or g
-        ha, hb = is_h[:, None], is_h[None, :]
-        ga, gb = is_g[:, None], is_g[None, :]
-        ua, ub = is_u[:, None], is_u[None, :]
-        out = np.select([ha & hb, ha & gb, ga & hb, ga & gb, ~ua & ub, ua & ~ub],
-                        [hh, hg, gh, gg, hu, hu_t], mo.uu[src[:, None], src[None, :]])
+        out = np.zeros((n, n), complex)
+        out[ia, ib] = np.select([h_a & h_b, h_a & g_b, g_a & h_b, g_a & g_b, ~u_a & u_b,
+                                 u_a & ~u_b], [hh, hg, gh, gg, p_ab, p_ba], uu_ab)
         # the relations cancel near the unit circle: those few are summed from the signals
-        near = (np.abs(one) < NEAR_UNIT) & ~is_u[:, None] & ~is_u[None, :] & same
-        return out, list(zip(*np.nonzero(near), strict=True))
+        near = np.flatnonzero((np.abs(one) < NEAR_UNIT) & ~u_a & ~u_b)
+        return out, list(zip(ia[near].tolist(), ib[near].tolist(), strict=True))
 
     real_atom = np.array([a[1] is None or complex(a[1]).imag == 0 for a in atoms])
-    same = (np.ones((n, n), bool) if group is None
-            else np.asarray(group)[:, None] == np.asarray(group)[None, :])
     plain, near_plain = sums(False)
     conj, near_conj = sums(True)
     near_set = set(near_plain)
@@ -478,16 +507,6 @@ def mode_energies(modal: ModalForm, mo) -> np.ndarray:
         else:
             out[g] = c.real ** 2 * sq.real
     return np.maximum(out, 0.0)
-
-
-def _g_h(lams, lb, fb, p, lam_k, src, last_u):
-    """``S(g_lam, h_mu)`` for every row ``lam`` and column ``mu`` (``mu`` as given)."""
-    k_pow = lam_k[:, None]
-    one = 1.0 - lams[:, None] * lb[None, :]
-    n = lams.shape[0]
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        return (-k_pow * lb[None, :] * fb[None, :] + lams[:, None] * p[np.arange(n)[:, None],
-                src[None, :]] - k_pow * last_u[src][None, :]) / one
 
 
 @dataclass(frozen=True)
@@ -642,9 +661,11 @@ def solve_input_matrices(
 
             stats = moments(u, y)
         union = _UnionSums([plan[0].rows for plan in plans], stats)
-        for g, (modal, plan) in enumerate(zip(modals, plans, strict=True)):
-            d_fixed = None if estimate_d else np.asarray(modal.D, dtype=float)
-            solved[g] = plan[0].solve_moments(stats, d_fixed, union.view(g))
+        d_fixed = [None if estimate_d else np.asarray(modal.D, dtype=float) for modal in modals]
+        designs = [plan[0] for plan in plans]
+        normal = union.normal_equations(designs, stats, d_fixed)
+        for g, design in enumerate(designs):
+            solved[g] = design.solve_moments(stats, d_fixed[g], normal[g])
     return [_finish(modal, plan, solved[g], u, y, estimate_d, estimate_x0, stats)
             for g, (modal, plan) in enumerate(zip(modals, plans, strict=True))]
 
@@ -653,17 +674,26 @@ def _plan(modal: ModalForm, n_samples: int, estimate_d: bool, estimate_x0: bool)
     """The design of one model's least-squares problem and where its parameters go."""
     design = _Design(modal.m)
     b_index, x_index, d_index = [], [], []
+    lams = modal.lam.tolist()
+    doubled = 2.0 * np.asarray(modal.C)
+    cr, ci = doubled.real, doubled.imag
+    ncr, nci = -cr, -ci
     for mode in modal.modes:
         i = mode.index[0]
-        lam, c = modal.lam[i], modal.C[:, i]
+        lam, c = lams[i], modal.C[:, i]
         if negligible(lam, n_samples):
             b_index.append([None] * modal.r)
             x_index.append(None)
             continue
-        add = design.pair if mode.is_pair else design.real
-        b_index.append([add(("h", complex(lam), s), c) for s in range(modal.r)])
-        if estimate_x0:
-            x_index.append(add(("g", complex(lam), None), c))
+        if mode.is_pair:
+            parts = cr[:, i], ci[:, i], ncr[:, i], nci[:, i]
+            b_index.append([design.pair(("h", lam, s), c, parts) for s in range(modal.r)])
+            if estimate_x0:
+                x_index.append(design.pair(("g", lam, None), c, parts))
+        else:
+            b_index.append([design.real(("h", lam, s), c) for s in range(modal.r)])
+            if estimate_x0:
+                x_index.append(design.real(("g", lam, None), c))
     if estimate_d:
         by_input = [design.shared(("u", None, s), np.eye(modal.m)) for s in range(modal.r)]
         d_index = [[by_input[s][o] for s in range(modal.r)] for o in range(modal.m)]
@@ -686,18 +716,13 @@ def _finish(modal, plan, solved, u, y, estimate_d, estimate_x0, stats) -> InputF
         theta, y_hat = design.solve(u, target)
         used = "qr"
 
-    def value(mode, j):
-        if j is None:
-            return 0.0
-        return complex(theta[j], theta[j + 1]) if mode.is_pair else complex(theta[j])
-
+    where = _mode_slots(modal)
     b = np.zeros((modal.n, modal.r), complex)
+    for s in range(modal.r):
+        _scatter(b[:, s], where, [row[s] for row in b_index], theta)
     eta0 = np.zeros(modal.n, complex)
-    for k, mode in enumerate(modal.modes):
-        for s in range(modal.r):
-            _put(b[:, s], mode, value(mode, b_index[k][s]))
-        if estimate_x0:
-            _put(eta0, mode, value(mode, x_index[k]))
+    if estimate_x0:
+        _scatter(eta0, where, x_index, theta)
     if estimate_d:
         d = np.array([[theta[j] for j in row] for row in d_index])
     else:
@@ -752,6 +777,29 @@ def solve_initial_state(modal: ModalForm, u: np.ndarray, y: np.ndarray) -> tuple
         j = index[mode.label]
         _put(eta0, mode, complex(theta[j], theta[j + 1]) if mode.is_pair else complex(theta[j]))
     return eta0, forced + free
+
+
+def _mode_slots(modal: ModalForm) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every mode's first and last modal state, and whether it is a pair."""
+    first = np.array([mode.index[0] for mode in modal.modes], dtype=int)
+    last = np.array([mode.index[-1] for mode in modal.modes], dtype=int)
+    return first, last, last != first
+
+
+def _scatter(vec: np.ndarray, where, index: list, theta: np.ndarray) -> None:
+    """Put every mode's parameter into ``vec`` (a pair: ``theta[j] + i theta[j + 1]`` and
+    its conjugate; a real mode ``theta[j]``; ``None``: zero)."""
+    first, last, pair = where
+    j = np.array([-1 if x is None else x for x in index], dtype=int)
+    used = j >= 0
+    if not used.any():
+        return
+    vec.real[first[used]] = theta[j[used]]
+    both = used & pair
+    im = theta[j[both] + 1]
+    vec.real[last[both]] = theta[j[both]]
+    vec.imag[first[both]] = im
+    vec.imag[last[both]] = -im
 
 
 def _put(vec: np.ndarray, mode, value: complex) -> None:

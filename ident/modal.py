@@ -22,7 +22,7 @@ Natural frequency and damping come from ``lambda = exp((-zeta + j sqrt(1 - zeta^
 from __future__ import annotations
 
 import cmath
-import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -192,7 +192,7 @@ class ModalForm:
     def scale_outputs(self, scales: np.ndarray) -> ModalForm:
         """The same model with output ``i`` multiplied by ``scales[i]`` (rows of C and D)."""
         s = np.asarray(scales, dtype=float).reshape(-1, 1)
-        return dataclasses.replace(self, C=self.C * s, D=self.D * s)
+        return ModalForm(self.lam, self.B, self.C * s, self.D * s, self.dt, self.modes)
 
     def real_state(self, eta: np.ndarray) -> np.ndarray:
         """A modal state in the co-ordinates of :meth:`to_real` (``x1, x2 = Re, Im eta``)."""
@@ -244,6 +244,14 @@ class ModalForm:
         return a, b, c, np.array(self.D, dtype=float)
 
 
+def _mode(label: str, index: tuple[int, ...], lam: complex, freq_hz, zeta) -> Mode:
+    """A :class:`Mode` without the frozen dataclass's per-field ``__setattr__`` (the modal
+    form of every order builds a dozen; the fields are as :class:`Mode` would set them)."""
+    mode = object.__new__(Mode)
+    mode.__dict__.update(label=label, index=index, lam=lam, freq_hz=freq_hz, zeta=zeta)
+    return mode
+
+
 def _make_mode(label: str, index: tuple[int, ...], lam: complex, dt: float) -> Mode:
     if len(index) == 2:
         freq, zeta = freq_damping(lam, dt)
@@ -258,6 +266,16 @@ def _freq_damping_many(lams: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndar
     return wn / (2 * np.pi), -s.real / wn
 
 
+def _real_singular_values(x: np.ndarray) -> np.ndarray:
+    """Singular values of a real matrix, descending (LAPACK dgesdd directly)."""
+    from scipy.linalg import lapack
+
+    _, s, _, info = lapack.dgesdd(x, compute_uv=0)
+    if info != 0:
+        return np.linalg.svd(x, compute_uv=False)
+    return s
+
+
 def _singular_values(x: np.ndarray) -> np.ndarray:
     """Singular values of a complex matrix, descending (LAPACK zgesdd directly)."""
     from scipy.linalg import lapack
@@ -266,6 +284,24 @@ def _singular_values(x: np.ndarray) -> np.ndarray:
     if info != 0:
         return np.linalg.svd(x, compute_uv=False)
     return s
+
+
+def _eig(a: np.ndarray) -> tuple[np.ndarray, bool, np.ndarray]:
+    """Eigenvalues of a real square ``a`` and its right eigenvectors.
+
+    Returns ``(w, packed, vectors)``: with ``packed`` the vectors are LAPACK's real
+    packing (a pair ``w[j], w[j + 1] = conj`` has vectors ``v[:, j] +- i v[:, j + 1]``),
+    which saves forming complex vectors that are then reordered; otherwise complex.
+    """
+    from scipy.linalg import lapack
+
+    if not np.isfinite(a).all():
+        np.linalg.eig(a)  # raises numpy's LinAlgError
+    wr, wi, _, vr, info = lapack.dgeev(a, compute_vl=0)
+    if info == 0 and np.isfinite(wr).all() and np.isfinite(wi).all():
+        return wr + 1j * wi, True, vr
+    w, v = np.linalg.eig(a)  # the same LAPACK routine: raises as numpy does
+    return np.asarray(w, dtype=complex), False, np.asarray(v, dtype=complex)
 
 
 def eigen_modal(a: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, tuple[Mode, ...]]:
@@ -283,43 +319,76 @@ def eigen_modal(a: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, tuple
     ModelFileError
         When ``A`` is not diagonalisable (eigenvector condition number above 1e12).
     """
+    return _eigen(a, dt)[:3]
+
+
+def _eigen(a: np.ndarray, dt: float):
+    """:func:`eigen_modal` and the real vectors behind ``Psi``: ``(lam, psi, modes,
+    packed)``, ``packed`` = ``(V, pairs, reals)`` with a pair's ``Psi`` columns ``V[:, j] +-
+    i V[:, j + 1]`` (``j`` in ``pairs``) and the real modes' ``V[:, reals]``, or None."""
     a = np.asarray(a, dtype=float)
     n = a.shape[0]
     if n == 0:
-        return np.zeros(0, complex), np.zeros((0, 0), complex), ()
-    w, v = np.linalg.eig(a)
-    w = np.asarray(w, dtype=complex)
-    v = np.asarray(v, dtype=complex)
-    upper = np.flatnonzero(w.imag > 0)
-    freq, zeta = _freq_damping_many(w[upper], dt)
-    # pairs by falling frequency, then falling |lambda|; real modes by falling |lambda|
-    order = np.lexsort((-np.abs(w[upper]), -freq))
-    pos = upper[order].tolist()
-    fd = dict(zip(pos, zip(freq[order].tolist(), zeta[order].tolist(), strict=True),
-                  strict=True))
-    flat = np.flatnonzero(w.imag == 0)
-    real = flat[np.argsort(-np.abs(w[flat]), kind="stable")].tolist()
-    n_pair = 2 * len(pos)
-    if n_pair + len(real) != n:
+        return np.zeros(0, complex), np.zeros((0, 0), complex), (), None
+    w, pairs, vectors = _eig(a)
+    # small n: plain Python lists beat a dozen tiny array operations
+    wl = w.tolist()
+    upper, flat = [], []
+    for j, z in enumerate(wl):
+        if z.imag > 0:
+            upper.append(j)
+        elif z.imag == 0:
+            flat.append(j)
+    if 2 * len(upper) + len(flat) != n:
         raise ModelFileError("the eigenvalues of A do not come in conjugate pairs; is A real?")
-    lam = np.empty(n, complex)
-    psi = np.empty((n, n), complex)
-    lam[0:n_pair:2], lam[1:n_pair:2] = w[pos], np.conj(w[pos])
-    psi[:, 0:n_pair:2], psi[:, 1:n_pair:2] = v[:, pos], np.conj(v[:, pos])
-    lam[n_pair:] = w[real].real
-    psi[:, n_pair:] = v[:, real].real
-    modes = [Mode(f"{k + 1}/{k + 2}", (k, k + 1), complex(w[i]), *fd[i])
-             for k, i in zip(range(0, n_pair, 2), pos, strict=True)]
-    modes += [Mode(f"{k + 1}", (k,), complex(w[i].real), None, None)
-              for k, i in zip(range(n_pair, n), real, strict=True)]
-    sv = _singular_values(psi)  # the 2-norm condition number
+    two_pi = 2 * math.pi
+    fd = {}
+    for j in upper:
+        s_ = cmath.log(wl[j]) / dt
+        wn = abs(s_)
+        fd[j] = (wn / two_pi, -s_.real / wn, -abs(wl[j]))
+    # pairs by falling frequency, then falling |lambda|; real modes by falling |lambda|
+    pos = sorted(upper, key=lambda j: (-fd[j][0], fd[j][2]))
+    real = sorted(flat, key=lambda j: -abs(wl[j].real))
+    n_pair = 2 * len(pos)
+    # the columns in paper order: (j, j + 1) for every pair, then the real modes
+    perm = [i for j in pos for i in (j, j + 1)] + real
+    ordered = w[perm]
+    lam = ordered.copy()
+    lam[1:n_pair:2] = np.conj(lam[0:n_pair:2])
+    lam[n_pair:] = ordered[n_pair:].real
+    if pairs:  # LAPACK's packing: a pair's vector is column j + i column j + 1
+        cols = vectors[:, perm]
+        psi = cols.astype(complex)
+        psi.imag[:, 0:n_pair:2] = cols[:, 1:n_pair:2]
+        psi[:, 1:n_pair:2] = np.conj(psi[:, 0:n_pair:2])
+    else:
+        psi = np.empty((n, n), complex)
+        ip, ir = np.array(pos, dtype=int), np.array(real, dtype=int)
+        psi[:, 0:n_pair:2], psi[:, 1:n_pair:2] = vectors[:, ip], np.conj(vectors[:, ip])
+        psi[:, n_pair:] = vectors[:, ir].real
+    modes = [_mode(f"{k + 1}/{k + 2}", (k, k + 1), wl[j], fd[j][0], fd[j][1])
+             for k, j in zip(range(0, n_pair, 2), pos, strict=True)]
+    modes += [_mode(f"{k + 1}", (k,), complex(wl[j].real), None, None)
+              for k, j in zip(range(n_pair, n), real, strict=True)]
+    if pairs:
+        # a pair's columns are [v_j, v_j+1] [[1, 1], [i, -i]], and that 2 x 2 factor is sqrt 2
+        # times a unitary one: Psi has the singular values of the real vectors with the
+        # pairs' columns scaled by sqrt 2 (a real SVD, half the work of a complex one)
+        cols[:, :n_pair] *= math.sqrt(2.0)
+        sv = _real_singular_values(cols)
+    else:
+        sv = _singular_values(psi)  # the 2-norm condition number
     cond = sv[0] / sv[-1] if sv[-1] > 0 else np.inf
     if not np.isfinite(cond) or cond > MAX_EIGVEC_COND:
         raise ModelFileError(
             f"A is not diagonalisable (eigenvector condition number {cond:.3g}), "
             "so it has no modal form"
         )
-    return lam, psi, tuple(modes)
+    if not pairs:
+        return lam, psi, tuple(modes), None
+    ip, ir = np.array(pos, dtype=int), np.array(real, dtype=int)
+    return lam, psi, tuple(modes), (vectors, ip, ir)
 
 
 def _conjugate_pairs(x: np.ndarray, modes: tuple[Mode, ...], axis: int,
@@ -359,13 +428,24 @@ def modal_decomposition(
     b = np.asarray(b, dtype=float)
     c = np.asarray(c, dtype=float)
     d = np.zeros((c.shape[0], b.shape[1])) if d is None else np.asarray(d, dtype=float)
-    lam, psi, modes = eigen_modal(a, dt)
-    where = _pair_index(modes)
+    lam, psi, modes, packed = _eigen(a, dt)
+    n_pair = 2 * sum(1 for mode in modes if len(mode.index) == 2)
+    where = (list(range(0, n_pair, 2)), list(range(1, n_pair, 2)),
+             list(range(n_pair, len(modes) + n_pair // 2)))  # paper order
     if np.any(b):
         b_hat = _conjugate_pairs(np.linalg.solve(psi, b), modes, axis=0, where=where)
     else:  # no input yet (ORSE solves B_hat afterwards): nothing to transform
         b_hat = np.zeros(b.shape, complex)
-    c_hat = _conjugate_pairs((c @ psi).T, modes, axis=0, where=where).T
+    if packed is not None:  # C Psi from the real vectors: one real product
+        vectors, ip, ir = packed
+        cv = c @ vectors
+        c_hat = np.empty((c.shape[0], lam.shape[0]), complex)
+        c_hat.real[:, 0:n_pair:2] = c_hat.real[:, 1:n_pair:2] = cv[:, ip]
+        c_hat.imag[:, 0:n_pair:2] = cv[:, ip + 1]
+        c_hat.imag[:, 1:n_pair:2] = -cv[:, ip + 1]
+        c_hat[:, n_pair:] = cv[:, ir]
+    else:
+        c_hat = _conjugate_pairs((c @ psi).T, modes, axis=0, where=where).T
     return ModalForm(lam, b_hat, c_hat, d, float(dt), modes), psi
 
 

@@ -41,10 +41,14 @@ def default_names(n_inputs: int, n_outputs: int) -> tuple[tuple[str, ...], tuple
 
 
 def _matrix(name: str, value: Any, shape: tuple[int | None, int | None]) -> np.ndarray:
-    try:
-        x = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ModelFileError(f"{name} is not a matrix of numbers") from None
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.ndim == 2:
+        # the common case (a model built from arrays): a copy, the checks below
+        x = value.copy()
+    else:
+        try:
+            x = np.array(value, dtype=float)
+        except (TypeError, ValueError):
+            raise ModelFileError(f"{name} is not a matrix of numbers") from None
     if x.ndim == 1 and x.size == 0:
         x = x.reshape(shape[0] or 0, shape[1] or 0)
     if x.ndim != 2:
@@ -52,7 +56,7 @@ def _matrix(name: str, value: Any, shape: tuple[int | None, int | None]) -> np.n
     expected = tuple(x.shape[i] if s is None else s for i, s in enumerate(shape))
     if x.shape != expected:
         raise ModelFileError(f"{name} has shape {x.shape}, expected {expected}")
-    if not np.all(np.isfinite(x)):
+    if not np.isfinite(x).all():
         raise ModelFileError(f"{name} contains NaN or infinite entries")
     return x
 
@@ -109,9 +113,11 @@ class Model:
         if not (isinstance(self.dt, (int, float)) and math.isfinite(self.dt) and self.dt > 0):
             raise ModelFileError(f"dt must be a positive number of seconds, got {self.dt!r}")
         object.__setattr__(self, "dt", float(self.dt))
-        ins, outs = default_names(b.shape[1], c.shape[0])
-        inputs = tuple(str(s) for s in self.inputs) or ins
-        outputs = tuple(str(s) for s in self.outputs) or outs
+        inputs = tuple(map(str, self.inputs))
+        outputs = tuple(map(str, self.outputs))
+        if not inputs or not outputs:
+            ins, outs = default_names(b.shape[1], c.shape[0])
+            inputs, outputs = inputs or ins, outputs or outs
         if len(inputs) != b.shape[1]:
             raise ModelFileError(f"{len(inputs)} input names for {b.shape[1]} input(s)")
         if len(outputs) != c.shape[0]:

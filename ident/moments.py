@@ -215,12 +215,19 @@ class Moments:
 
     def _evaluate(self, lams: np.ndarray, with_free: bool) -> np.ndarray:
         """:meth:`evaluate` without the memo: one pass over the record."""
+        # the real poles after the complex ones: their filters are real, so their block
+        # recursion and their products with the record are real (half the work)
+        order = np.argsort(lams.imag == 0, kind="stable")
+        lams = lams[order]
+        n_cx = int(np.count_nonzero(lams.imag != 0))
         p, r, m, span = lams.shape[0], self.r, self.m, BLOCK
-        t = np.arange(span)
         with np.errstate(over="ignore", under="ignore", invalid="ignore"):
-            powers = np.power(lams[None, :], t[:, None])  # (L, p): lam^t
+            powers = _powers(lams, span)  # (L, p): lam^t
             reverse = powers[::-1]  # lam^(L-1-t)
             step = np.power(lams, span)  # lam^L
+        cx, re = slice(0, n_cx), slice(n_cx, p)
+        rev_re = np.ascontiguousarray(reverse[:, re].real)
+        step_re = step[re].real
         state = np.zeros((p, r), complex)  # h(lam, s) at the start of the current block
         start_pow = np.ones(p, complex)  # lam^(first sample of the current block)
         ph_u = np.zeros((p, r, r), complex)
@@ -229,31 +236,41 @@ class Moments:
         free_y = np.zeros((p, m), complex)
         last_state = np.zeros((p, r), complex)
         last_block = np.zeros((span, r))
-        m_u = np.zeros((2 * r * p, span * r))
-        m_y = np.zeros((2 * r * p, span * m))
+        # rows: Re h (s, complex poles), Im h (s, complex poles), h (s, real poles)
+        rows = r * (2 * n_cx + (p - n_cx))
+        m_u = np.zeros((rows, span * r))
+        m_y = np.zeros((rows, span * m))
         f_u = np.zeros((2 * p, span * r)) if with_free else None
         f_y = np.zeros((2 * p, span * m)) if with_free else None
         for ub, yb in self._pieces():  # (nb, L, r), (nb, L, m)
             nb = ub.shape[0]
             # h at every block start: H_{b+1} = lam^L H_b + rev_b (a recursion over blocks),
             # rev_b = sum_j lam^(L-1-j) u_b(j)
-            h = np.empty((2, r, p, nb))  # real and imaginary parts, pole-major
+            h = np.empty((rows, nb))
+            h_cx = h[: 2 * r * n_cx].reshape(2, r, n_cx, nb)
+            h_re = h[2 * r * n_cx:].reshape(r, p - n_cx, nb)
             rev_end = np.empty((p, r), complex)
             for s in range(r):
-                rev = _block_drive(reverse, ub[:, :, s])  # (p, nb)
-                hs = _block_recursion(step, rev, state[:, s])  # (p, nb)
-                h[0, s], h[1, s] = hs.real, hs.imag
-                last_state[:, s] = hs[:, -1]
-                rev_end[:, s] = rev[:, -1]
-            h2 = h.reshape(2 * r * p, nb)  # rows: Re (s, p), then Im (s, p)
+                if n_cx:
+                    rev = _block_drive(reverse[:, cx], ub[:, :, s])  # (complex poles, nb)
+                    hs = _block_recursion(step[cx], rev, state[cx, s])
+                    h_cx[0, s], h_cx[1, s] = hs.real, hs.imag
+                    last_state[cx, s] = hs[:, -1]
+                    rev_end[cx, s] = rev[:, -1]
+                if p > n_cx:
+                    rev = rev_re.T @ ub[:, :, s].T  # (real poles, nb), real
+                    hs = _block_recursion(step_re, rev, state[re, s].real)
+                    h_re[s] = hs
+                    last_state[re, s] = hs[:, -1]
+                    rev_end[re, s] = rev[:, -1]
             u_flat, y_flat = ub.reshape(nb, span * r), yb.reshape(nb, span * m)
             # a growing pole's sums overflow to inf: the Gram check then falls back to QR
             with np.errstate(over="ignore", invalid="ignore"):
-                m_u += h2 @ u_flat
-                m_y += h2 @ y_flat
+                m_u += h @ u_flat
+                m_y += h @ y_flat
             if with_free:
                 with np.errstate(over="ignore", under="ignore", invalid="ignore"):
-                    lead = start_pow[:, None] * np.power(step[:, None], np.arange(nb)[None, :])
+                    lead = start_pow[:, None] * _powers(step, nb).T
                     start_pow = start_pow * np.power(step, nb)
                     lead2 = np.concatenate([lead.real, lead.imag])  # (2p, nb)
                     f_u += lead2 @ u_flat
@@ -263,8 +280,11 @@ class Moments:
         # M[t, c, s, p] = sum_b x_c(b, t) h_b(lam_p, s); then sum_t lam_p^t M (the same sums
         # as sum_b h_b sum_t lam^t x_b(t), in another order: the long axis inside BLAS)
         for mat, width, out in ((m_u, r, ph_u), (m_y, m, ph_y)):
-            mh = (mat[: r * p] + 1j * mat[r * p:]).reshape(r, p, span, width)
-            out += np.einsum("tp,sptc->psc", powers, mh)
+            mh = np.empty((r, p, span * width), complex)
+            both = mat[: 2 * r * n_cx].reshape(2, r, n_cx, span * width)
+            mh[:, cx].real, mh[:, cx].imag = both[0], both[1]
+            mh[:, re] = mat[2 * r * n_cx:].reshape(r, p - n_cx, span * width)
+            out += np.einsum("tp,sptc->psc", powers, mh.reshape(r, p, span, width))
         if with_free:
             for mat, width, out in ((f_u, r, free_u), (f_y, m, free_y)):
                 mf = (mat[:p] + 1j * mat[p:]).reshape(p, span, width)
@@ -282,7 +302,9 @@ class Moments:
         cols = [ph_u.reshape(p, r * r), ph_y.reshape(p, r * m), last]
         if with_free:
             cols += [free_u, free_y]
-        return np.hstack(cols)
+        out = np.empty((p, sum(c.shape[1] for c in cols)), complex)
+        out[order] = np.hstack(cols)  # back in the order asked
+        return out
 
     def direct_sum(self, a: tuple, b: tuple, conj: bool) -> complex:
         """``sum_k A(k) B(k)`` (``conj B`` when asked) of two atoms, without the relations."""
@@ -322,9 +344,8 @@ class Moments:
         lams = np.array([complex(a[1]) if a[1] is not None else 0.0 for a in atoms])
         src = np.array([a[2] if a[2] is not None else 0 for a in atoms])
         n_atoms, r, span = len(atoms), self.r, BLOCK
-        t = np.arange(span)
         with np.errstate(over="ignore", under="ignore", invalid="ignore"):
-            powers = np.power(lams[None, :], t[:, None])  # (L, atoms): lam^t
+            powers = _powers(lams, span)  # (L, atoms): lam^t
             step = np.power(lams, span)
         is_h, is_g = kinds == "h", kinds == "g"
         h_idx = np.flatnonzero(is_h)
@@ -353,7 +374,7 @@ class Moments:
             if g_idx.size:
                 with np.errstate(over="ignore", under="ignore", invalid="ignore"):
                     lead[g_idx] = (start_pow[:, None]
-                                   * np.power(step[g_idx][:, None], np.arange(nb)[None, :]))
+                                   * _powers(step[g_idx], nb).T)
                     start_pow = start_pow * np.power(step[g_idx], nb)
             seen += nb
             whole = nb - 1 if (seen == n_total and tail < span) else nb
@@ -369,28 +390,82 @@ class Moments:
                 x = x + np.matmul(mats, last_u[src][:, :, None])[:, :, 0]
                 out += np.einsum("it,it->i", x[ia, :tail], x[ib, :tail])
         with np.errstate(over="ignore", under="ignore", invalid="ignore"):
-            e = np.sum(powers[:, ia] * powers[:, ib], axis=0)
-            w_ab = np.matmul(powers[:, ia].T[:, None, :], mats[ib])[:, 0]  # K_b^T lam_a^t
-            w_ba = np.matmul(powers[:, ib].T[:, None, :], mats[ia])[:, 0]
-            # <K_a^T K_b, G> = sum (K_a G) * K_b
-            kg = np.matmul(mats[ia], gram[src[ia], :, src[ib], :])
+            e = np.einsum("ti,ti->i", powers[:, ia], powers[:, ib])
+            w_ab = _kernel_weights(lams[ia], lams[ib], powers[:, ia], kinds[ib])
+            w_ba = _kernel_weights(lams[ib], lams[ia], powers[:, ib], kinds[ia])
+            # <K_a^T K_b, G> = sum (K_a G) * K_b, K_a G once per atom and input (real
+            # products: G is real)
+            kg = np.empty((n_atoms, r, span, span), complex)
+            for sa in range(r):
+                mine = np.flatnonzero(src == sa)
+                flat = mats[mine].reshape(-1, span)
+                real = not np.any(lams[mine].imag)  # real poles: real kernels
+                for sb in range(r):
+                    g_ab = gram[sa, :, sb, :]
+                    prod = flat.real @ g_ab if real else (flat.real @ g_ab
+                                                          + 1j * (flat.imag @ g_ab))
+                    kg[mine, sb] = prod.reshape(mine.size, span, span)
             out += (e * ab + np.einsum("ij,ij->i", w_ab, v[ia, src[ib]])
                     + np.einsum("ij,ij->i", w_ba, v[ib, src[ia]])
-                    + np.einsum("itk,itk->i", kg, mats[ib]))
+                    + np.einsum("itk,itk->i", kg[ia, src[ib]], mats[ib]))
         return [complex(x) for x in out]
+
+
+def _powers(x: np.ndarray, count: int) -> np.ndarray:
+    """``x^t`` for ``t = 0 .. count - 1``, shape (count, len(x)), by doubling: rows
+    ``[k, 2k)`` are rows ``[0, k)`` times ``x^k`` (a few products in all, and as accurate
+    as ``np.power``, which takes a complex logarithm and exponential per entry)."""
+    x = np.asarray(x)
+    out = np.empty((count, x.shape[0]), dtype=np.result_type(x, 1.0))
+    if count == 0:
+        return out
+    out[0] = 1.0
+    k, factor = 1, x
+    with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+        while k < count:
+            size = min(k, count - k)
+            np.multiply(out[:size], factor, out=out[k : k + size])
+            k += size
+            factor = factor * factor
+    return out
+
+
+def _kernel_weights(lam: np.ndarray, mu: np.ndarray, lam_powers: np.ndarray,
+                    mu_kinds: np.ndarray) -> np.ndarray:
+    """``K_mu^T lam^t`` of :meth:`Moments.direct_sums` for pairs of poles, shape (pairs, L).
+
+    ``K_mu[t, j] = mu^(t-1-j)`` below the diagonal, so entry ``j`` is ``sum_(t > j) lam^t
+    mu^(t-1-j) = lam^(j+1) sum_(d <= L-2-j) (lam mu)^d``: partial geometric sums, summed
+    term by term (no ``1 - lam mu`` division, which cancels near the unit circle).
+    ``lam_powers`` is ``lam^t`` (L, pairs); ``mu_kinds`` the kinds of ``mu``'s atoms
+    (``K = 0`` for a free response, the identity for an input).
+    """
+    span = lam_powers.shape[0]
+    with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+        z = _powers(lam * mu, span - 1)  # (L-1, pairs)
+        partial = np.cumsum(z, axis=0)[::-1]  # row j: sum_(d <= L-2-j)
+        out = np.zeros((lam.shape[0], span), complex)
+        out[:, : span - 1] = (lam_powers[1:] * partial).T
+    out[mu_kinds == "g"] = 0.0
+    plain = mu_kinds == "u"
+    out[plain] = lam_powers.T[plain]
+    return out
 
 
 def _block_kernels(kinds: np.ndarray, powers: np.ndarray) -> np.ndarray:
     """Each atom's ``K`` (atoms, L, L) of :meth:`Moments.direct_sums`: ``(K u_b)(t)`` is
     the block's own input's share of the atom at sample ``t`` of the block."""
     span = powers.shape[0]
-    i = np.arange(span)[:, None]
-    j = np.arange(span)[None, :]
-    below = j < i
-    expo = np.where(below, i - 1 - j, 0)
     mats = np.zeros((len(kinds), span, span), complex)
     h = np.flatnonzero(kinds == "h")
-    mats[h] = np.where(below[None], powers[expo][:, :, h].transpose(2, 0, 1), 0.0)
+    if h.size:
+        # K[t, j] = lam^(t-1-j) below the diagonal: a Toeplitz matrix, read from the
+        # zero-padded powers [0 .. 0, 0, 1, lam, .., lam^(L-2)] walked backwards
+        padded = np.zeros((h.size, 2 * span), complex)
+        padded[:, span + 1:] = powers[: span - 1, h].T
+        s0, s1 = padded.strides
+        mats[h] = np.lib.stride_tricks.as_strided(padded[:, span:], shape=(h.size, span, span),
+                                                  strides=(s0, s1, -s1), writeable=False)
     mats[kinds == "u"] = np.eye(span)
     return mats
 
@@ -418,9 +493,10 @@ def _block_recursion(step: np.ndarray, drive: np.ndarray, start: np.ndarray) -> 
     its drive): about ``G + 1`` multiply-adds a block and pole, no loop over the blocks.
     """
     p, nb = drive.shape
-    s = np.asarray(start, dtype=complex)
+    kind = np.result_type(step, drive, start)  # real poles and drive: real arithmetic
+    s = np.asarray(start, dtype=kind)
     if nb <= GROUP:  # a short record: the recursion itself, every pole at once
-        out = np.empty((p, nb), complex)
+        out = np.empty((p, nb), kind)
         with np.errstate(over="ignore", invalid="ignore"):
             for b in range(nb):
                 out[:, b] = s
@@ -430,14 +506,14 @@ def _block_recursion(step: np.ndarray, drive: np.ndarray, start: np.ndarray) -> 
     if nb == n_groups * GROUP and drive.flags.c_contiguous:
         grouped = drive.reshape(p, n_groups, GROUP)  # (p, groups, G), a view
     else:
-        padded = np.zeros((p, n_groups * GROUP), complex)
+        padded = np.zeros((p, n_groups * GROUP), kind)
         padded[:, :nb] = drive
         grouped = padded.reshape(p, n_groups, GROUP)
     i = np.arange(GROUP + 1)[None, :]
     j = np.arange(GROUP)[:, None]
     with np.errstate(over="ignore", under="ignore", invalid="ignore"):
         expo = np.where(j < i, i - 1 - j, 0)  # (G, G+1)
-        lead = np.power(step[:, None], np.arange(GROUP + 1)[None, :])  # (p, G+1)
+        lead = _powers(step, GROUP + 1).T  # (p, G+1)
         tri = np.where((j < i)[None], lead[:, expo], 0.0)  # (p, G, G+1): step^(i-1-j)
     with np.errstate(over="ignore", invalid="ignore"):  # a growing pole: inf, caught later
         partial = grouped @ tri  # (p, groups, G+1): sum_{j<i} step^(i-1-j) drive_(g, j)

@@ -288,24 +288,32 @@ def _leading_tridiagonal(r: np.ndarray, count: int, want: int
     return values, v[:, ::-1]
 
 
-def shift_invariance(obs: np.ndarray, m: int) -> np.ndarray:
+def shift_invariance(obs: np.ndarray, m: int, cross: np.ndarray | None = None) -> np.ndarray:
     """Least-squares ``A`` in ``obs[m:] = obs[:-m] A`` (the shift structure of eq 16).
 
     ``obs`` has orthonormal columns, so the normal matrix of the upper part is
     ``I - L^T L`` with ``L`` the last block row: well conditioned unless that block
     carries nearly all of some column, in which case the SVD-based solver is used.
+    ``cross`` is ``obs[:-m].T @ obs[m:]`` when the caller has it (the leading block of
+    the product for more columns: a sweep forms it once).
     """
     last = obs[-m:]
     n = obs.shape[1]
-    cross = obs[:-m].T @ obs[m:]
+    if cross is None:
+        cross = obs[:-m].T @ obs[m:]
     if n > m:
         # I - L^T L has eigenvalues 1 (n - m times) and 1 - s^2 for the singular values s
-        # of L (m x n): its condition number and its inverse (Woodbury) from L L^T alone
-        small = last @ last.T
-        top = float(np.linalg.eigvalsh(small)[-1])
-        if top < 1.0 - 1e-8:
-            inner = np.linalg.solve(np.eye(m) - small, last @ cross)
-            return cross + last.T @ inner
+        # of L (m x n): its condition number and its inverse (Woodbury) from L L^T alone.
+        # s^2 < 1 - 1e-8 for every s exactly when (1 - 1e-8) I - L L^T has a Cholesky factor
+        from scipy.linalg import lapack
+
+        rest = np.eye(m) - last @ last.T
+        _, margin = lapack.dpotrf(rest - 1e-8 * np.eye(m), lower=0, clean=0)
+        chol, info = lapack.dpotrf(rest, lower=0, clean=1)
+        if margin == 0 and info == 0:
+            inner, info = lapack.dpotrs(chol, last @ cross, lower=0)
+            if info == 0:
+                return cross + last.T @ inner
     else:
         normal = np.eye(n) - last.T @ last
         ev = np.linalg.eigvalsh(normal)  # symmetric: its condition number from its eigenvalues
@@ -314,11 +322,14 @@ def shift_invariance(obs: np.ndarray, m: int) -> np.ndarray:
     return np.linalg.lstsq(obs[:-m], obs[m:], rcond=None)[0]
 
 
-def _range_space(vectors, order, m, r, dt):
-    """``A``, ``C`` from the range space (16) and their modal form (B still zero)."""
+def _range_space(vectors, order, m, r, dt, cross=None):
+    """``A``, ``C`` from the range space (16) and their modal form (B still zero).
+
+    ``cross`` is ``vectors[:-m].T @ vectors[m:]`` (for at least ``order`` columns), when
+    several orders share the vectors."""
     obs = vectors[:, :order]
     c = obs[:m].copy()
-    a = shift_invariance(obs, m)
+    a = shift_invariance(obs, m, None if cross is None else cross[:order, :order])
     try:
         modal, psi = modal_decomposition(a, np.zeros((order, r)), c, None, dt)
     except ModelFileError:
@@ -344,7 +355,12 @@ def _realise_many(u, y, jobs, dt, estimate_d, estimate_x0, stats) -> list[OrseRe
     """:func:`_realise` of several ``(vectors, order, q, sv)``, their least squares solved
     together (one evaluation of the statistics for every model's poles)."""
     m, r = y.shape[1], u.shape[1]
-    parts = [_range_space(vectors, order, m, r, dt) for vectors, order, _, _ in jobs]
+    crosses: dict[int, np.ndarray] = {}  # one product per set of vectors (a sweep shares one)
+    for vectors, _, _, _ in jobs:
+        if id(vectors) not in crosses:
+            crosses[id(vectors)] = vectors[:-m].T @ vectors[m:] if len(jobs) > 1 else None
+    parts = [_range_space(vectors, order, m, r, dt, crosses[id(vectors)])
+             for vectors, order, _, _ in jobs]
     fits = solve_input_matrices([part[2] for part in parts], u, y, estimate_d=estimate_d,
                                 estimate_x0=estimate_x0, stats=stats)
     return [_result(*part, fit, sv, order, q)

@@ -346,7 +346,8 @@ def _realise_many(vectors, svs, orders, q, m, r, dt, stats, estimate_d, estimate
                   ) -> list[StreamFit]:
     """The streamed ORSE model of each order, their least squares solved together (one
     more pass over the record for all their poles, :func:`ident.lstsq.solve_input_matrices`)."""
-    parts = [(order, *_range_space(vectors, order, m, r, dt)) for order in orders]
+    cross = vectors[:-m].T @ vectors[m:] if len(orders) > 1 else None  # shared by the orders
+    parts = [(order, *_range_space(vectors, order, m, r, dt, cross)) for order in orders]
     fits = solve_input_matrices([p[3] for p in parts], None, None, estimate_d=estimate_d,
                                 estimate_x0=estimate_x0, stats=stats)
     out = []
