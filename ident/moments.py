@@ -197,21 +197,22 @@ class Moments:
         """
         lams = np.asarray(lams, dtype=complex).ravel()
         width = self.layout["y"].stop if with_free else self.layout["last"].stop
-        rows: list = []
-        for z in lams.tolist():
+        out = np.empty((lams.shape[0], width), complex)
+        keys = lams.tolist()
+        todo = []
+        for i, z in enumerate(keys):
             row = self.memo.get((z, with_free))
             if row is None and not with_free:
                 row = self.memo.get((z, True))
-            rows.append(None if row is None else row[:width])
-        todo = [i for i, row in enumerate(rows) if row is None]
+            if row is None:
+                todo.append(i)
+            else:
+                out[i] = row[:width]
         if todo:
             fresh = self._evaluate(lams[todo], with_free)
-            for i, row in zip(todo, fresh, strict=True):
-                self.memo[(complex(lams[i]), with_free)] = row
-                rows[i] = row
-        if not rows:
-            return np.zeros((0, width), complex)
-        return np.vstack(rows)
+            out[todo] = fresh
+            self.memo.update(zip(((keys[i], with_free) for i in todo), fresh, strict=True))
+        return out
 
     def _evaluate(self, lams: np.ndarray, with_free: bool) -> np.ndarray:
         """:meth:`evaluate` without the memo: one pass over the record."""
@@ -279,26 +280,29 @@ class Moments:
             state = step[:, None] * last_state + rev_end
         # M[t, c, s, p] = sum_b x_c(b, t) h_b(lam_p, s); then sum_t lam_p^t M (the same sums
         # as sum_b h_b sum_t lam^t x_b(t), in another order: the long axis inside BLAS)
+        # (per pole a row vector lam^t times its (L, r * width) block: one batched product)
+        row_pows = powers.T[:, None, :]  # (p, 1, L)
         for mat, width, out in ((m_u, r, ph_u), (m_y, m, ph_y)):
-            mh = np.empty((r, p, span * width), complex)
-            both = mat[: 2 * r * n_cx].reshape(2, r, n_cx, span * width)
-            mh[:, cx].real, mh[:, cx].imag = both[0], both[1]
-            mh[:, re] = mat[2 * r * n_cx:].reshape(r, p - n_cx, span * width)
-            out += np.einsum("tp,sptc->psc", powers, mh.reshape(r, p, span, width))
+            mh = np.empty((p, span, r, width), complex)  # [p, t, s, c]
+            both = mat[: 2 * r * n_cx].reshape(2, r, n_cx, span, width)
+            mh[cx].real = both[0].transpose(1, 2, 0, 3)
+            mh[cx].imag = both[1].transpose(1, 2, 0, 3)
+            mh[re] = mat[2 * r * n_cx:].reshape(r, p - n_cx, span, width).transpose(1, 2, 0, 3)
+            out += np.matmul(row_pows, mh.reshape(p, span, r * width)).reshape(p, r, width)
         if with_free:
             for mat, width, out in ((f_u, r, free_u), (f_y, m, free_y)):
                 mf = (mat[:p] + 1j * mat[p:]).reshape(p, span, width)
-                out += np.einsum("tp,ptc->pc", powers, mf)
+                out += np.matmul(row_pows, mf)[:, 0]
         # the sums inside the blocks: sum_l lam^(l-1) within(l)
         inside = np.zeros((p, span), complex)
         inside[:, 1:] = powers[:-1].T
-        ph_u += np.einsum("pl,lst->pst", inside, self.within_uu)
-        ph_y += np.einsum("pl,lsc->psc", inside, self.within_uy)
+        ph_u += (inside @ self.within_uu.reshape(span, r * r)).reshape(p, r, r)
+        ph_y += (inside @ self.within_uy.reshape(span, r * m)).reshape(p, r, m)
         # h(K-1): the last block's start state carried to its last real sample
         tail = (self.n_samples - 1) % span
         last = powers[tail][:, None] * last_state
         if tail:
-            last = last + np.einsum("js,jp->ps", last_block[:tail], reverse[span - tail:])
+            last = last + reverse[span - tail:].T @ last_block[:tail]
         cols = [ph_u.reshape(p, r * r), ph_y.reshape(p, r * m), last]
         if with_free:
             cols += [free_u, free_y]
@@ -482,6 +486,9 @@ def _block_drive(reverse: np.ndarray, us: np.ndarray) -> np.ndarray:
 
 #: blocks per group in :func:`_block_recursion`
 GROUP = 8
+#: blocks up to which :func:`_block_recursion` loops over them (a few vector operations
+#: each: cheaper than the grouped products' set-up for a short record)
+LOOP_BLOCKS = 48
 
 
 def _block_recursion(step: np.ndarray, drive: np.ndarray, start: np.ndarray) -> np.ndarray:
@@ -495,7 +502,7 @@ def _block_recursion(step: np.ndarray, drive: np.ndarray, start: np.ndarray) -> 
     p, nb = drive.shape
     kind = np.result_type(step, drive, start)  # real poles and drive: real arithmetic
     s = np.asarray(start, dtype=kind)
-    if nb <= GROUP:  # a short record: the recursion itself, every pole at once
+    if nb <= LOOP_BLOCKS:  # a short record: the recursion itself, every pole at once
         out = np.empty((p, nb), kind)
         with np.errstate(over="ignore", invalid="ignore"):
             for b in range(nb):

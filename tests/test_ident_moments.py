@@ -236,14 +236,19 @@ def test_mrm_top_simulates_a_growing_mode_and_stops_early():
     assert growing in calls and len(calls) < len(modal.modes)
 
 
-@pytest.mark.parametrize("n_blocks", [1, 7, 8, 9, 64, 65, 1000])
-def test_block_recursion_equals_the_plain_recursion(n_blocks):
-    """Grouped and carried up a level at a time, the block states equal the recursion
-    ``H_{b+1} = step H_b + drive_b`` taken one block after the other."""
+@pytest.mark.parametrize("n_blocks", [1, 7, 8, 9, mom.LOOP_BLOCKS, mom.LOOP_BLOCKS + 1, 64, 65,
+                                      400, 1000])
+@pytest.mark.parametrize("real", [False, True])
+def test_block_recursion_equals_the_plain_recursion(n_blocks, real):
+    """Looped, or grouped and carried up a level at a time, the block states equal the
+    recursion ``H_{b+1} = step H_b + drive_b`` taken one block after the other (complex
+    poles, and real poles in real arithmetic)."""
     rng = np.random.default_rng(n_blocks)
     step = np.array([0.999 * np.exp(0.3j), 0.5, 1.0 + 1e-9, -0.9 + 0.1j])
     drive = rng.standard_normal((4, n_blocks)) + 1j * rng.standard_normal((4, n_blocks))
     start = rng.standard_normal(4) + 0j
+    if real:
+        step, drive, start = np.array([0.999, 0.5, 1.0 + 1e-9, -0.9]), drive.real.copy(), start.real
     expected = np.empty_like(drive)
     h = start.copy()
     for b in range(n_blocks):
@@ -251,4 +256,5 @@ def test_block_recursion_equals_the_plain_recursion(n_blocks):
         h = step * h + drive[:, b]
     got = mom._block_recursion(step, drive, start)
     assert got.shape == (4, n_blocks)
+    assert got.dtype == (float if real else complex)
     assert np.allclose(got, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
