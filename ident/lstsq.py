@@ -25,7 +25,6 @@ condition number.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -162,28 +161,59 @@ class _Design:
     the record's statistics (:mod:`ident.moments`) without forming them.
     """
 
-    def __init__(self, m: int) -> None:
+    def __init__(self, m: int, table: np.ndarray | None = None) -> None:
         self.m = m
         self.rows: list[tuple[Atom, int]] = []  # (atom, 0 real part | 1 imaginary part)
         self.entries: list[tuple[int, int, np.ndarray]] = []
         self.n_params = 0
+        #: weight vectors by reference, ``table[kind, :, column]`` (:meth:`modal_pair`,
+        #: :meth:`modal_real`): (params, rows, kinds, columns), gathered once
+        self.table = table
+        self.refs: tuple[list[int], list[int], list[int], list[int]] = ([], [], [], [])
+
+    @staticmethod
+    def modal_table(c_hat: np.ndarray) -> np.ndarray:
+        """The weight vectors of every modal column at once, shape (4, m, n): ``2 Re c``,
+        ``-2 Im c``, ``-2 Re c`` (a pair's, :meth:`pair`) and ``Re c`` (a real mode's)."""
+        doubled = 2.0 * np.asarray(c_hat)
+        return np.stack([doubled.real, -doubled.imag, -doubled.real, np.real(c_hat)])
+
+    def modal_pair(self, atom: Atom, column: int) -> int:
+        """:meth:`pair` with ``c`` the ``column`` of the design's :meth:`modal_table`."""
+        t, j = self.n_rows, self.n_params
+        self.rows += [(atom, 0), (atom, 1)]
+        js, ts, kinds, cols = self.refs
+        js += [j, j, j + 1, j + 1]
+        ts += [t, t + 1, t, t + 1]
+        kinds += [0, 1, 1, 2]
+        cols += [column] * 4
+        self.n_params += 2
+        return j
+
+    def modal_real(self, atom: Atom, column: int) -> int:
+        """:meth:`real` with ``c`` the ``column`` of the design's :meth:`modal_table`."""
+        t, j = self.n_rows, self.n_params
+        kind, lam, s = atom
+        self.rows.append(((kind, None if lam is None else float(np.real(lam)), s), 0))
+        js, ts, kinds, cols = self.refs
+        js.append(j)
+        ts.append(t)
+        kinds.append(3)
+        cols.append(column)
+        self.n_params += 1
+        return j
 
     @property
     def n_rows(self) -> int:
         return len(self.rows)
 
-    def pair(self, atom: Atom, c: np.ndarray, doubled: tuple | None = None) -> int:
-        """Add ``2 Re(c g theta)`` for ``theta = theta_R + j theta_I``; return theta_R's index.
-
-        ``doubled`` is ``(2 Re c, 2 Im c, -2 Re c, -2 Im c)`` when the caller has them."""
+    def pair(self, atom: Atom, c: np.ndarray) -> int:
+        """Add ``2 Re(c g theta)`` for ``theta = theta_R + j theta_I``; return theta_R's index."""
         t, j = self.n_rows, self.n_params
         self.rows += [(atom, 0), (atom, 1)]
-        if doubled is None:
-            cr, ci = 2.0 * c.real, 2.0 * c.imag
-            doubled = cr, ci, -cr, -ci
-        cr, _, ncr, nci = doubled
+        cr, ci = 2.0 * c.real, 2.0 * c.imag
         # 2 Re(c g (tR + j tI)) = tR (2 Re c Re g - 2 Im c Im g) + tI (-2 Im c Re g - 2 Re c Im g)
-        self.entries += [(j, t, cr), (j, t + 1, nci), (j + 1, t, nci), (j + 1, t + 1, ncr)]
+        self.entries += [(j, t, cr), (j, t + 1, -ci), (j + 1, t, -ci), (j + 1, t + 1, -cr)]
         self.n_params += 2
         return j
 
@@ -208,12 +238,21 @@ class _Design:
         return index
 
     def _weights(self) -> np.ndarray:
-        w = np.zeros((self.m, self.n_params, self.n_rows))
+        """``W`` laid out (rows, m, params): ``Phi(k)[c, j] = sum_t W[t, c, j] h_t(k)``."""
+        w = np.zeros((self.n_rows, self.m, self.n_params))
+        # entries never repeat a (j, t): one scattered assignment each
+        if self.refs[0]:
+            js, ts, kinds, cols = self.refs
+            w[ts, :, js] = self.table[kinds, :, cols]
         if self.entries:
             js, ts, vecs = zip(*self.entries, strict=True)
-            # entries never repeat a (j, t): one scattered assignment
-            w[:, np.array(js), np.array(ts)] = np.array(vecs, dtype=float).T
+            w[np.array(ts), :, np.array(js)] = np.array(vecs, dtype=float)
         return w
+
+    def _times(self, r11: np.ndarray) -> np.ndarray:
+        """``R11 W`` stacked by row then output, shape (rows m, params): one product."""
+        w = self._weights()
+        return (r11 @ w.reshape(self.n_rows, -1)).reshape(-1, self.n_params)
 
     def basis(self, u: np.ndarray) -> np.ndarray:
         """The basis signals, shape (rows, K)."""
@@ -230,11 +269,10 @@ class _Design:
         if self.n_params == 0:
             return np.zeros(0), np.zeros_like(y)
         basis = self.basis(u)
-        w = self._weights()
         r11, r12 = qr_project(basis, y)
-        small = np.matmul(w, r11.T).transpose(2, 0, 1).reshape(-1, self.n_params)  # R11 w
+        small = self._times(r11)  # R11 w
         theta = _lstsq(small, r12.reshape(-1))
-        y_hat = basis.T @ np.einsum("cjt,j->tc", w, theta)
+        y_hat = basis.T @ (self._weights() @ theta)
         return theta, y_hat
 
     def solve_moments(self, mo, d_fixed: np.ndarray | None = None, normal=None
@@ -255,23 +293,43 @@ class _Design:
         gram, cross, yy, scale, normed = normal
         if scale is None:  # a Gram matrix that cannot be equilibrated: not finite, or a zero row
             return None
-        ev, _, info = scipy.linalg.lapack.dsyevd(normed, compute_v=0)  # ascending
-        if info != 0 or ev[0] <= ev[-1] / MAX_GRAM_COND:
-            return None
         chol, info = scipy.linalg.lapack.dpotrf(normed, lower=0, clean=1)
         if info != 0:  # not positive definite
+            return None
+        if not _well_conditioned(normed, chol):
             return None
         r11 = chol / scale[None, :]
         r12, info = scipy.linalg.lapack.dtrtrs(r11, cross, lower=0, trans=1)
         if info != 0:
             return None
-        w = self._weights()
-        small = np.matmul(w, r11.T).transpose(2, 0, 1).reshape(-1, self.n_params)  # R11 w
+        small = self._times(r11)  # R11 w
         theta = _lstsq(small, r12.reshape(-1))
         fitted = small.reshape(self.n_rows, self.m, self.n_params) @ theta  # R11 w_c theta
         miss = r12 - fitted
         sse = yy - np.einsum("tc,tc->c", r12, r12) + np.einsum("tc,tc->c", miss, miss)
         return theta, np.maximum(sse, 0.0)
+
+
+def _well_conditioned(normed: np.ndarray, chol: np.ndarray) -> bool:
+    """Whether ``normed`` (unit diagonal, Cholesky factor ``chol``) has a condition number
+    below :data:`MAX_GRAM_COND`.
+
+    ``trace(normed^-1) = ||chol^-1||_F^2 = sum 1 / lambda_i`` lies in ``[1, n] / lambda_min``
+    and ``lambda_max`` in ``[1, n]`` (the trace is ``n``), so the condition number lies in
+    ``[S / n, n S]`` with ``S`` that trace: a triangular inverse decides nearly always, the
+    eigenvalues (a symmetric eigensolver, several times dearer) only in between.
+    """
+    n = normed.shape[0]
+    inv, info = scipy.linalg.lapack.dtrtri(chol, lower=0)
+    if info == 0:
+        with np.errstate(over="ignore", invalid="ignore"):
+            total = float(np.sum(inv * inv))
+        if n * total < MAX_GRAM_COND:
+            return True
+        if total / n >= MAX_GRAM_COND:
+            return False
+    ev, _, info = scipy.linalg.lapack.dsyevd(normed, compute_v=0)  # ascending
+    return info == 0 and ev[0] > ev[-1] / MAX_GRAM_COND
 
 
 class _UnionSums:
@@ -316,21 +374,35 @@ class _UnionSums:
         # so with rho = 1 or -j, the sum of two rows' products is Re(rho_a rho_b S(a, b) +
         # rho_a conj(rho_b) S(a, conj b)) / 2
         rho = np.where(part == 0, 1.0 + 0j, -1j)
-        row, col = a_idx[:, None], a_idx[None, :]
-        gram = 0.5 * (rho[:, None] * (self.plain[row, col] * rho[None, :]
-                                      + self.conj[row, col] * np.conj(rho)[None, :])).real
-        gram = 0.5 * (gram + gram.T)
+        # each design's own block only, flattened: entry (i, j) of design g at
+        # flat[at[g] + i n_g + j], rows counted from its first row first[g]
+        sizes = np.array([design.n_rows for design in designs], dtype=int)
+        first = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int)
+        at = np.concatenate([[0], np.cumsum(sizes * sizes)[:-1]]).astype(int)
+        owner = np.repeat(np.arange(len(designs)), sizes * sizes)
+        local = np.arange(int(np.sum(sizes * sizes))) - at[owner]
+        n_own = sizes[owner]
+        ri = first[owner] + local // n_own  # global row of each entry, and its column
+        ci = first[owner] + local % n_own
+        ai, aj = a_idx[ri], a_idx[ci]
+        flat = 0.5 * (rho[ri] * (self.plain[ai, aj] * rho[ci]
+                                 + self.conj[ai, aj] * np.conj(rho[ci]))).real
+        # symmetric to rounding: the mean with the transpose makes it exactly so
+        flat = 0.5 * (flat + flat[at[owner] + (local % n_own) * n_own + local // n_own])
         cross = (rho[:, None] * self.sy[a_idx]).real
-        # equilibrated (unit diagonal) for the conditioning check and the factorisation;
-        # the blocks between designs are zero, so a row's finiteness is its design's
-        diag = gram.diagonal().copy()
-        usable = np.isfinite(gram).all(axis=1) & (diag > 0)
+        # equilibrated (unit diagonal) for the conditioning check and the factorisation
+        diag = flat[ri == ci]  # every design's diagonal, in row order
         with np.errstate(divide="ignore", invalid="ignore"):
             scale = 1.0 / np.sqrt(diag)
-            normed = gram * scale[:, None] * scale[None, :]
+            normed = flat * scale[ri] * scale[ci]
+        usable = np.ones(len(designs), bool)  # finite, with a positive diagonal
+        usable[owner[~np.isfinite(flat)]] = False
+        usable[np.repeat(np.arange(len(designs)), sizes)[~(diag > 0)]] = False
         out, start = [], 0
-        for design, d in zip(designs, d_fixed, strict=True):
+        for g, (design, d) in enumerate(zip(designs, d_fixed, strict=True)):
             stop = start + design.n_rows
+            block = slice(at[g], at[g] + design.n_rows ** 2)
+            shape = (design.n_rows, design.n_rows)
             g_cross, yy = cross[start:stop], mo.yy
             if d is not None and d.any():
                 # target y - u D^T: products with the inputs enter through the u atoms
@@ -339,10 +411,10 @@ class _UnionSums:
                     self.plain[here[:, None], np.array(self.u_index)[None, :]] @ d.T)).real
                 yy = (mo.yy - 2.0 * np.einsum("sc,cs->c", mo.uy, d)
                       + np.einsum("cs,st,ct->c", d, mo.uu, d))
-            ok = usable[start:stop].all()
-            out.append((gram[start:stop, start:stop], g_cross, yy,
+            ok = usable[g]
+            out.append((flat[block].reshape(shape), g_cross, yy,
                         scale[start:stop] if ok else None,
-                        normed[start:stop, start:stop] if ok else None))
+                        normed[block].reshape(shape) if ok else None))
             start = stop
         return out
 
@@ -672,28 +744,21 @@ def solve_input_matrices(
 
 def _plan(modal: ModalForm, n_samples: int, estimate_d: bool, estimate_x0: bool):
     """The design of one model's least-squares problem and where its parameters go."""
-    design = _Design(modal.m)
+    design = _Design(modal.m, _Design.modal_table(modal.C))
     b_index, x_index, d_index = [], [], []
     lams = modal.lam.tolist()
-    doubled = 2.0 * np.asarray(modal.C)
-    cr, ci = doubled.real, doubled.imag
-    ncr, nci = -cr, -ci
+    inputs = range(modal.r)
     for mode in modal.modes:
         i = mode.index[0]
-        lam, c = lams[i], modal.C[:, i]
+        lam = lams[i]
         if negligible(lam, n_samples):
             b_index.append([None] * modal.r)
             x_index.append(None)
             continue
-        if mode.is_pair:
-            parts = cr[:, i], ci[:, i], ncr[:, i], nci[:, i]
-            b_index.append([design.pair(("h", lam, s), c, parts) for s in range(modal.r)])
-            if estimate_x0:
-                x_index.append(design.pair(("g", lam, None), c, parts))
-        else:
-            b_index.append([design.real(("h", lam, s), c) for s in range(modal.r)])
-            if estimate_x0:
-                x_index.append(design.real(("g", lam, None), c))
+        add = design.modal_pair if len(mode.index) == 2 else design.modal_real
+        b_index.append([add(("h", lam, s), i) for s in inputs])
+        if estimate_x0:
+            x_index.append(add(("g", lam, None), i))
     if estimate_d:
         by_input = [design.shared(("u", None, s), np.eye(modal.m)) for s in range(modal.r)]
         d_index = [[by_input[s][o] for s in range(modal.r)] for o in range(modal.m)]
@@ -727,7 +792,7 @@ def _finish(modal, plan, solved, u, y, estimate_d, estimate_x0, stats) -> InputF
         d = np.array([[theta[j] for j in row] for row in d_index])
     else:
         d = np.array(modal.D, dtype=float)
-    model = dataclasses.replace(modal, B=b, D=d)
+    model = ModalForm(modal.lam, b, modal.C, d, modal.dt, modal.modes)
     if y_hat is not None:
         y_hat = y_hat + u @ d.T if not estimate_d else y_hat
         sse = np.sum((y - y_hat) ** 2, axis=0)

@@ -298,8 +298,9 @@ def _eig(a: np.ndarray) -> tuple[np.ndarray, bool, np.ndarray]:
     if not np.isfinite(a).all():
         np.linalg.eig(a)  # raises numpy's LinAlgError
     wr, wi, _, vr, info = lapack.dgeev(a, compute_vl=0)
-    if info == 0 and np.isfinite(wr).all() and np.isfinite(wi).all():
-        return wr + 1j * wi, True, vr
+    w = wr + 1j * wi
+    if info == 0 and np.isfinite(w).all():
+        return w, True, vr
     w, v = np.linalg.eig(a)  # the same LAPACK routine: raises as numpy does
     return np.asarray(w, dtype=complex), False, np.asarray(v, dtype=complex)
 
@@ -324,8 +325,9 @@ def eigen_modal(a: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, tuple
 
 def _eigen(a: np.ndarray, dt: float):
     """:func:`eigen_modal` and the real vectors behind ``Psi``: ``(lam, psi, modes,
-    packed)``, ``packed`` = ``(V, pairs, reals)`` with a pair's ``Psi`` columns ``V[:, j] +-
-    i V[:, j + 1]`` (``j`` in ``pairs``) and the real modes' ``V[:, reals]``, or None."""
+    packed)``, ``packed`` the real matrix ``V`` in paper order with ``Psi[:, 2k], Psi[:, 2k
+    + 1] = V[:, 2k] +- i V[:, 2k + 1]`` for the ``k``-th pair and the real modes' columns
+    as they are (or None)."""
     a = np.asarray(a, dtype=float)
     n = a.shape[0]
     if n == 0:
@@ -375,8 +377,9 @@ def _eigen(a: np.ndarray, dt: float):
         # a pair's columns are [v_j, v_j+1] [[1, 1], [i, -i]], and that 2 x 2 factor is sqrt 2
         # times a unitary one: Psi has the singular values of the real vectors with the
         # pairs' columns scaled by sqrt 2 (a real SVD, half the work of a complex one)
-        cols[:, :n_pair] *= math.sqrt(2.0)
-        sv = _real_singular_values(cols)
+        scale = np.ones(n)
+        scale[:n_pair] = math.sqrt(2.0)
+        sv = _real_singular_values(cols * scale)
     else:
         sv = _singular_values(psi)  # the 2-norm condition number
     cond = sv[0] / sv[-1] if sv[-1] > 0 else np.inf
@@ -385,10 +388,7 @@ def _eigen(a: np.ndarray, dt: float):
             f"A is not diagonalisable (eigenvector condition number {cond:.3g}), "
             "so it has no modal form"
         )
-    if not pairs:
-        return lam, psi, tuple(modes), None
-    ip, ir = np.array(pos, dtype=int), np.array(real, dtype=int)
-    return lam, psi, tuple(modes), (vectors, ip, ir)
+    return lam, psi, tuple(modes), (cols if pairs else None)
 
 
 def _conjugate_pairs(x: np.ndarray, modes: tuple[Mode, ...], axis: int,
@@ -437,13 +437,11 @@ def modal_decomposition(
     else:  # no input yet (ORSE solves B_hat afterwards): nothing to transform
         b_hat = np.zeros(b.shape, complex)
     if packed is not None:  # C Psi from the real vectors: one real product
-        vectors, ip, ir = packed
-        cv = c @ vectors
-        c_hat = np.empty((c.shape[0], lam.shape[0]), complex)
-        c_hat.real[:, 0:n_pair:2] = c_hat.real[:, 1:n_pair:2] = cv[:, ip]
-        c_hat.imag[:, 0:n_pair:2] = cv[:, ip + 1]
-        c_hat.imag[:, 1:n_pair:2] = -cv[:, ip + 1]
-        c_hat[:, n_pair:] = cv[:, ir]
+        cv = c @ packed
+        c_hat = cv.astype(complex)
+        c_hat.real[:, 1:n_pair:2] = cv[:, 0:n_pair:2]
+        c_hat.imag[:, 0:n_pair:2] = cv[:, 1:n_pair:2]
+        c_hat.imag[:, 1:n_pair:2] = -cv[:, 1:n_pair:2]
     else:
         c_hat = _conjugate_pairs((c @ psi).T, modes, axis=0, where=where).T
     return ModalForm(lam, b_hat, c_hat, d, float(dt), modes), psi

@@ -112,6 +112,32 @@ def test_ill_conditioned_gram_falls_back_to_qr():
     assert fit.method == "qr" and np.all(np.isfinite(fit.y_hat))
 
 
+@pytest.mark.parametrize("n", [1, 2, 7, 20, 60])
+def test_gram_conditioning_decided_as_the_eigenvalues_decide(n):
+    """The cheap test (a triangular inverse's bounds, eigenvalues only in between) accepts
+    and rejects exactly as the eigenvalue ratio against ``MAX_GRAM_COND`` does."""
+    import scipy.linalg
+
+    from ident.lstsq import MAX_GRAM_COND, _well_conditioned
+
+    rng = np.random.default_rng(n)
+    for cond in np.geomspace(1.0, 1e14, 57):
+        if abs(np.log10(cond / MAX_GRAM_COND)) < 0.01:
+            continue  # within rounding of the threshold either answer is right
+        q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+        ev = np.geomspace(1.0, 1.0 / cond, n) if n > 1 else np.ones(1)
+        gram = (q * ev) @ q.T
+        scale = 1.0 / np.sqrt(np.diag(gram))
+        normed = gram * scale[:, None] * scale[None, :]
+        normed = 0.5 * (normed + normed.T)
+        exact = np.linalg.eigvalsh(normed)
+        chol, info = scipy.linalg.lapack.dpotrf(normed, lower=0, clean=1)
+        if info != 0:
+            assert exact[0] <= exact[-1] / MAX_GRAM_COND
+            continue
+        assert _well_conditioned(normed, chol) == bool(exact[0] > exact[-1] / MAX_GRAM_COND)
+
+
 def test_sweep_rows_equal_single_fits_and_need_no_simulation():
     plant, u, y = _data(PLANTS["lightly damped, 1 in 4 out"])
     rows = ident.sweep(u, y, plant.dt, [5, 6, 7], block_rows=35,
