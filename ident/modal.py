@@ -355,10 +355,10 @@ def _eigen(a: np.ndarray, dt: float):
     n_pair = 2 * len(pos)
     # the columns in paper order: (j, j + 1) for every pair, then the real modes
     perm = [i for j in pos for i in (j, j + 1)] + real
-    ordered = w[perm]
-    lam = ordered.copy()
-    lam[1:n_pair:2] = np.conj(lam[0:n_pair:2])
-    lam[n_pair:] = ordered[n_pair:].real
+    lam = w[perm]
+    if not pairs:  # LAPACK's own eigenvalues come as exact conjugates, numpy's are made so
+        lam[1:n_pair:2] = np.conj(lam[0:n_pair:2])
+        lam[n_pair:] = lam[n_pair:].real
     if pairs:  # LAPACK's packing: a pair's vector is column j + i column j + 1
         cols = vectors[:, perm]
         psi = cols.astype(complex)
