@@ -37,8 +37,10 @@ class FitResult:
     ----------
     model : Model
         The identified model in volts as a real block-diagonal modal realisation
-        (modes in the paper's order), with provenance in ``source``. The range-space
-        realisation ``A_bar, B_bar, C_bar`` is in ``orse`` (scaled units).
+        (modes in the paper's order), with provenance in ``source``; built from
+        ``modal`` when first asked for (``given_model`` when it is not the modal form's
+        own). The range-space realisation ``A_bar, B_bar, C_bar`` is in ``orse`` (scaled
+        units).
     modal : ModalForm
         Its modal form (volts), modes labelled as the paper does.
     orse : OrseResult

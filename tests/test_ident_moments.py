@@ -149,6 +149,24 @@ def test_sweep_rows_equal_single_fits_and_need_no_simulation():
         assert np.allclose(row.delta, single.delta, rtol=1e-9)
 
 
+def test_sweep_rows_build_their_model_only_when_asked():
+    """A sweep's table needs the ratios only: each row's model is built on first use, and
+    is then the model of its modal form, with the row's provenance."""
+    from ident.model_file import model_from_modal
+
+    plant, u, y = _data(PLANTS["lightly damped, 1 in 4 out"])
+    rows = ident.sweep(u, y, plant.dt, [5, 6], block_rows=35,
+                       preprocess_options=ident.PreprocessOptions.off())
+    for row in rows:
+        assert "model" not in row.__dict__
+        model = row.model
+        assert row.model is model  # built once
+        expected = model_from_modal(row.modal, model.inputs, model.outputs)
+        for name in "ABCD":
+            assert np.array_equal(getattr(model, name), getattr(expected, name))
+        assert model.source["order"] == row.order and model.source["method"] == "orse"
+
+
 @pytest.mark.parametrize("estimate_d, estimate_x0", [(False, False), (True, True)])
 def test_several_models_solved_together_equal_each_solved_alone(estimate_d, estimate_x0):
     """One evaluation for every model's poles (a sweep) gives each model's own solution."""
