@@ -36,7 +36,7 @@ import sys
 import time
 from pathlib import Path
 
-from benchlib import Figure, Report, emit, fmt, median_times, paired_times, run_worker
+from benchlib import Figure, Report, emit, fmt, paired_times, run_worker
 from workloads import DT, HOUR_SAMPLES, paper_window, plant_data
 
 ORDERS = range(13, 21)

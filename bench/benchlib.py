@@ -245,7 +245,8 @@ def paired_times(base: Callable[[], object], other: Callable[[], object], repeat
         other()
         t2, c2 = time.perf_counter(), time.process_time()
         rows.append((t1 - t0, c1 - c0, t2 - t1, c2 - c1))
-    base_s, base_cpu, other_s, other_cpu = (statistics.median(col) for col in zip(*rows))
+    base_s, base_cpu, other_s, other_cpu = (statistics.median(col)
+                                            for col in zip(*rows, strict=True))
     return {"base_s": base_s, "base_cpu": base_cpu, "other_s": other_s, "other_cpu": other_cpu,
             "ratio": statistics.median(o / b for b, _, o, _ in rows),
             "ratio_cpu": statistics.median(o / b for _, b, _, o in rows)}
