@@ -337,8 +337,8 @@ class _UnionSums:
 
     Every design's atoms (and the record's input atoms, for a fixed ``D``) are
     evaluated together: one :meth:`ident.moments.Moments.evaluate` for all their poles,
-    one vectorised set of pairwise sums. Sums between atoms of different designs are
-    computed but never used, and never summed from the signals near the unit circle.
+    one vectorised set of pairwise sums, for the pairs within a design and those with an
+    input atom only (the sums between atoms of different designs are never needed).
     """
 
     def __init__(self, designs_rows, mo) -> None:
@@ -365,8 +365,8 @@ class _UnionSums:
         their products with the target ``y - u D^T`` (``d_fixed[g]``, None for none), the
         target's norms, and the Gram matrix equilibrated, ``scale_i scale_j gram_ij`` with
         ``scale = diag^-1/2`` (both None unless the Gram matrix is finite with a positive
-        diagonal), gathered for all designs at once (one Gram over their rows together;
-        the blocks between designs are never used)."""
+        diagonal), gathered for all designs at once (each design's own block only, one
+        flat gather for them all)."""
         a_idx = np.array([self.local[g][atom] for g, design in enumerate(designs)
                           for atom, _ in design.rows], dtype=int)
         part = np.array([p for design in designs for _, p in design.rows], dtype=int)
@@ -422,9 +422,8 @@ class _UnionSums:
 def _atom_sums(atoms, mo, group=None):
     """Bilinear sums ``S(a, b)``, ``S(a, conj b)`` and ``S(a, y)`` of every pair of atoms.
 
-    ``group`` (one integer per atom): pairs from different groups are not needed, so
-    they are never summed from the signals (near the unit circle their value is left
-    as the relation gives it).
+    ``group`` (one integer per atom, -1 for an input atom): pairs from different groups
+    are not needed, so they are not computed (left zero); pairs with an input atom are.
     """
     k = mo.n_samples
     r, m_out = mo.r, mo.m

@@ -252,20 +252,6 @@ def _mode(label: str, index: tuple[int, ...], lam: complex, freq_hz, zeta) -> Mo
     return mode
 
 
-def _make_mode(label: str, index: tuple[int, ...], lam: complex, dt: float) -> Mode:
-    if len(index) == 2:
-        freq, zeta = freq_damping(lam, dt)
-        return Mode(label, index, complex(lam), freq, zeta)
-    return Mode(label, index, complex(lam.real), None, None)
-
-
-def _freq_damping_many(lams: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`freq_damping` of several eigenvalues (none of them 0) at once."""
-    s = np.log(lams.astype(complex)) / dt
-    wn = np.abs(s)
-    return wn / (2 * np.pi), -s.real / wn
-
-
 def _real_singular_values(x: np.ndarray) -> np.ndarray:
     """Singular values of a real matrix, descending (LAPACK dgesdd directly)."""
     from scipy.linalg import lapack
@@ -356,15 +342,14 @@ def _eigen(a: np.ndarray, dt: float):
     # the columns in paper order: (j, j + 1) for every pair, then the real modes
     perm = [i for j in pos for i in (j, j + 1)] + real
     lam = w[perm]
-    if not pairs:  # LAPACK's own eigenvalues come as exact conjugates, numpy's are made so
-        lam[1:n_pair:2] = np.conj(lam[0:n_pair:2])
-        lam[n_pair:] = lam[n_pair:].real
     if pairs:  # LAPACK's packing: a pair's vector is column j + i column j + 1
         cols = vectors[:, perm]
         psi = cols.astype(complex)
         psi.imag[:, 0:n_pair:2] = cols[:, 1:n_pair:2]
         psi[:, 1:n_pair:2] = np.conj(psi[:, 0:n_pair:2])
-    else:
+    else:  # LAPACK's own eigenvalues come as exact conjugates; numpy's are made so
+        lam[1:n_pair:2] = np.conj(lam[0:n_pair:2])
+        lam[n_pair:] = lam[n_pair:].real
         psi = np.empty((n, n), complex)
         ip, ir = np.array(pos, dtype=int), np.array(real, dtype=int)
         psi[:, 0:n_pair:2], psi[:, 1:n_pair:2] = vectors[:, ip], np.conj(vectors[:, ip])
@@ -430,8 +415,8 @@ def modal_decomposition(
     d = np.zeros((c.shape[0], b.shape[1])) if d is None else np.asarray(d, dtype=float)
     lam, psi, modes, packed = _eigen(a, dt)
     n_pair = 2 * sum(1 for mode in modes if len(mode.index) == 2)
-    where = (list(range(0, n_pair, 2)), list(range(1, n_pair, 2)),
-             list(range(n_pair, len(modes) + n_pair // 2)))  # paper order
+    where = (list(range(0, n_pair, 2)), list(range(1, n_pair, 2)),  # paper order
+             list(range(n_pair, lam.shape[0])))
     if np.any(b):
         b_hat = _conjugate_pairs(np.linalg.solve(psi, b), modes, axis=0, where=where)
     else:  # no input yet (ORSE solves B_hat afterwards): nothing to transform
