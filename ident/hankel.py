@@ -314,6 +314,12 @@ def _lag_sums_gemm(z: np.ndarray, q: int) -> np.ndarray:
         head = blocks[:nb].T
         for i in range(win):
             acc[:, i * width : (i + 1) * width] += head @ blocks[i : i + nb]
+    return _block_lags(acc, span, p, win, q)
+
+
+def _block_lags(acc: np.ndarray, span: int, p: int, win: int, q: int) -> np.ndarray:
+    """``G(l)`` for ``l < q``, shape (q, p, p), from the blocks' product accumulator
+    ``acc`` (``(span p) x (win span p)``: block ``b`` against blocks ``b .. b + win - 1``)."""
     acc = np.ascontiguousarray(acc.reshape(span, p, win * span, p).transpose(1, 3, 0, 2))
     # G(l)[a, b] = sum_t acc[a, b, t, t + l]: a strided view walks those diagonals
     s0, s1, s2, s3 = acc.strides

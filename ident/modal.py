@@ -252,21 +252,13 @@ def _mode(label: str, index: tuple[int, ...], lam: complex, freq_hz, zeta) -> Mo
     return mode
 
 
-def _real_singular_values(x: np.ndarray) -> np.ndarray:
-    """Singular values of a real matrix, descending (LAPACK dgesdd directly)."""
-    from scipy.linalg import lapack
-
-    _, s, _, info = lapack.dgesdd(x, compute_uv=0)
-    if info != 0:
-        return np.linalg.svd(x, compute_uv=False)
-    return s
-
-
 def _singular_values(x: np.ndarray) -> np.ndarray:
-    """Singular values of a complex matrix, descending (LAPACK zgesdd directly)."""
+    """Singular values of a real or complex matrix, descending (LAPACK ``dgesdd`` or
+    ``zgesdd`` directly)."""
     from scipy.linalg import lapack
 
-    _, s, _, info = lapack.zgesdd(x, compute_uv=0)
+    gesdd = lapack.zgesdd if np.iscomplexobj(x) else lapack.dgesdd
+    _, s, _, info = gesdd(x, compute_uv=0)
     if info != 0:
         return np.linalg.svd(x, compute_uv=False)
     return s
@@ -364,7 +356,7 @@ def _eigen(a: np.ndarray, dt: float):
         # pairs' columns scaled by sqrt 2 (a real SVD, half the work of a complex one)
         scale = np.ones(n)
         scale[:n_pair] = math.sqrt(2.0)
-        sv = _real_singular_values(cols * scale)
+        sv = _singular_values(cols * scale)
     else:
         sv = _singular_values(psi)  # the 2-norm condition number
     cond = sv[0] / sv[-1] if sv[-1] > 0 else np.inf

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import DataError, OrderError
-from .hankel import (HankelProducts, SpectralLagSums, _split, lag_method,
+from .hankel import (HankelProducts, SpectralLagSums, _block_lags, _split, lag_method,
                      products_from_edges)
 from .lstsq import InputFit, solve_input_matrices
 from .modal import ModalForm
@@ -307,13 +307,7 @@ class _LagPass:
         saved, self.acc = self.acc, acc
         self._sum_blocks(held, final=True)
         self.acc = saved
-        win = split + 1
-        acc = np.ascontiguousarray(acc.reshape(span, p, win * span, p).transpose(1, 3, 0, 2))
-        # G(l)[a, b] = sum_t acc[a, b, t, t + l]: a strided view walks those diagonals
-        s0, s1, s2, s3 = acc.strides
-        diagonals = np.lib.stride_tricks.as_strided(
-            acc, shape=(p, p, q, span), strides=(s0, s1, s3, s2 + s3), writeable=False)
-        self._lags = np.ascontiguousarray(diagonals.sum(axis=3).transpose(2, 0, 1))
+        self._lags = _block_lags(acc, span, p, split + 1, q)
 
     @property
     def lags(self) -> np.ndarray:
